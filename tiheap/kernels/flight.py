@@ -1,0 +1,128 @@
+"""Launch, RK4 flight with the plate constraint, landing and bounce.
+
+Between launch and the last settling every site in the air obeys
+du/dt = nu Lap(u) - g, dh/dt = u (g = 1). Sites on the plate keep h = u = 0
+and enter the flight only when the coupling pulls them up (du/dt > 0 at the
+start of a step). A flying site whose step ends below the plate landed in
+that step: the landing instant is the root of the cubic Hermite interpolant
+of h (exact for a ballistic arc), the landing speed is interpolated linearly
+(also exact for a ballistic arc), and the site bounces there (hop.bounce).
+
+`steps` advances `nsteps` RK4 steps in one kernel launch (unrolled at compile
+time). A step in which nothing flies changes nothing, so the result does not
+depend on how often the host checks `flying_count`.
+"""
+
+import taichi as ti
+
+from . import hop, rng
+from .lattice import laplacian
+
+BISECTIONS = 40  # root of the landing cubic to f32 resolution
+
+
+@ti.kernel
+def launch(s: ti.template(), seed: ti.u32, shake: ti.i32, gamma: ti.f32, xi: ti.f32,
+           n0sq: ti.f32, n1sq: ti.f32):
+    """The layer hits the resting plate with speed gamma and rebounds (first bounce)."""
+    seed_key = rng.key(seed, ti.u32(rng.STREAM_HOP))
+    s.t_settle[None] = 0.0
+    s.rmax_max[None] = 0.0
+    s.flying_count[None] = 0
+    for i in s.row_bounces:
+        s.row_bounces[i] = 0
+        s.row_hops[i] = 0
+    for i, j in s.nq:
+        s.nbounce[i, j] = 0
+        s.pending[i, j] = 0
+        hop.bounce(s, i, j, gamma, 0.0, 0.0, xi, n0sq, n1sq)
+    for i, j in s.nq:
+        hop.scatter_site(s, i, j, seed_key, shake)
+    for i, j in s.nq:
+        if s.flying[i, j] != 0:
+            s.flying_count[None] += 1
+
+
+@ti.func
+def _hermite(h0: ti.f32, m0: ti.f32, h1: ti.f32, m1: ti.f32, th: ti.f32) -> ti.f32:
+    """Cubic Hermite interpolant on [0, 1] with end values h and slopes m."""
+    t2 = th * th
+    t3 = t2 * th
+    return ((2.0 * t3 - 3.0 * t2 + 1.0) * h0 + (t3 - 2.0 * t2 + th) * m0
+            + (3.0 * t2 - 2.0 * t3) * h1 + (t3 - t2) * m1)
+
+
+@ti.func
+def _land_fraction(h0: ti.f32, m0: ti.f32, h1: ti.f32, m1: ti.f32) -> ti.f32:
+    """First crossing of h = 0 in [0, 1] given h0 >= 0 > h1 (bisection)."""
+    lo = 0.0
+    hi = 1.0
+    for _ in range(BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        if _hermite(h0, m0, h1, m1, mid) >= 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+@ti.kernel
+def steps(s: ti.template(), nsteps: ti.template(), step0: ti.i32, dt: ti.f32, nu: ti.f32,
+          seed: ti.u32, shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+    """Advance `nsteps` RK4 steps starting at step index `step0` (t = step0 dt)."""
+    L = s.nq.shape[0]
+    seed_key = rng.key(seed, ti.u32(rng.STREAM_HOP))
+    half = 0.5 * dt
+    sixth = dt / 6.0
+    for k in ti.static(range(nsteps)):
+        # Stage 1, and lift-off of resting sites pulled up by their neighbours.
+        for i, j in s.u:
+            if s.flying[i, j] == 0:
+                if nu * laplacian(s.u, i, j, L) - 1.0 > 0.0:
+                    s.flying[i, j] = ti.i8(1)
+            if s.flying[i, j] != 0:
+                k1 = nu * laplacian(s.u, i, j, L) - 1.0
+                s.acc_u[i, j] = k1
+                s.acc_h[i, j] = s.u[i, j]
+                s.ua[i, j] = s.u[i, j] + half * k1
+            else:
+                s.ua[i, j] = 0.0
+        for i, j in s.u:
+            if s.flying[i, j] != 0:
+                k2 = nu * laplacian(s.ua, i, j, L) - 1.0
+                s.acc_u[i, j] += 2.0 * k2
+                s.acc_h[i, j] += 2.0 * s.ua[i, j]
+                s.ub[i, j] = s.u[i, j] + half * k2
+            else:
+                s.ub[i, j] = 0.0
+        for i, j in s.u:
+            if s.flying[i, j] != 0:
+                k3 = nu * laplacian(s.ub, i, j, L) - 1.0
+                s.acc_u[i, j] += 2.0 * k3
+                s.acc_h[i, j] += 2.0 * s.ub[i, j]
+                s.ua[i, j] = s.u[i, j] + dt * k3
+            else:
+                s.ua[i, j] = 0.0
+        # Stage 4, the update, and landing. Only this site's own u, h, nq are
+        # written here; neighbours read ua only.
+        s.flying_count[None] = 0
+        for i, j in s.u:
+            if s.flying[i, j] != 0:
+                k4 = nu * laplacian(s.ua, i, j, L) - 1.0
+                u0 = s.u[i, j]
+                h0 = s.h[i, j]
+                u1 = u0 + sixth * (s.acc_u[i, j] + k4)
+                h1 = h0 + sixth * (s.acc_h[i, j] + s.ua[i, j])
+                if h1 < 0.0:
+                    th = _land_fraction(h0, dt * u0, h1, dt * u1)
+                    u_land = u0 + th * (u1 - u0)
+                    t_event = (ti.cast(step0 + k, ti.f32) + th) * dt
+                    hop.bounce(s, i, j, ti.abs(u_land), (1.0 - th) * dt, t_event,
+                               xi, n0sq, n1sq)
+                else:
+                    s.u[i, j] = u1
+                    s.h[i, j] = h1
+                if s.flying[i, j] != 0:
+                    s.flying_count[None] += 1
+        for i, j in s.nq:
+            hop.scatter_site(s, i, j, seed_key, shake)

@@ -1,0 +1,99 @@
+"""Bounce and redistribution (hopping) of a site's grains.
+
+A site that lands with speed |u| rebounds with u_r = alpha(n) |u|. If its hop
+range Rmax = xi u_r^2 is below one lattice spacing it settles; otherwise its
+whole mass is set aside (`pending`) and scattered by `scatter_site` in N =
+floor(n) + 1 packets: N - 1 whole grains, then the leftover. Taking the mass
+out in one loop and adding it back with atomics in the next keeps the result
+independent of thread scheduling (integer atomics commute).
+"""
+
+import taichi as ti
+
+from . import rng
+
+INV_Q = 1.0 / 65536.0  # grains per quantum; must match params.QUANTA_PER_GRAIN
+Q = 65536
+MAX_ATTEMPTS = 64  # rejection-sampling attempts for a direction (P(fail) ~ 1e-43)
+
+
+@ti.func
+def alpha(n: ti.f32, n0sq: ti.f32, n1sq: ti.f32) -> ti.f32:
+    return n0sq / (n * n + n1sq)
+
+
+@ti.func
+def bounce(s: ti.template(), i: ti.i32, j: ti.i32, speed: ti.f32, tau: ti.f32,
+           t_event: ti.f32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+    """Site (i, j) hits the plate with `speed` at time `t_event`.
+
+    `tau` is what is left of the current time step after the impact; a site
+    that rebounds flies it ballistically (so that with nu = 0 flights are
+    exact), a site that settles rests at h = u = 0.
+    """
+    n = ti.cast(s.nq[i, j], ti.f32) * INV_Q
+    ur = alpha(n, n0sq, n1sq) * speed
+    rmax = xi * ur * ur
+    if rmax < 1.0:
+        s.flying[i, j] = ti.i8(0)
+        s.h[i, j] = 0.0
+        s.u[i, j] = 0.0
+        ti.atomic_max(s.t_settle[None], t_event)
+    else:
+        s.flying[i, j] = ti.i8(1)
+        s.pending[i, j] = s.nq[i, j]
+        s.nq[i, j] = 0
+        s.rmax[i, j] = rmax
+        s.h[i, j] = ur * tau - 0.5 * tau * tau
+        s.u[i, j] = ur - tau
+        s.nbounce[i, j] += 1
+        s.row_bounces[i] += 1
+        ti.atomic_max(s.rmax_max[None], rmax)
+
+
+@ti.func
+def scatter_site(s: ti.template(), i: ti.i32, j: ti.i32, seed_key: ti.u32, shake: ti.i32):
+    """Redistribute the pending mass of site (i, j), then count its hops.
+
+    Displacement: R uniform in [0, Rmax) and a uniformly random direction,
+    each component of (R cos phi, R sin phi) truncated toward zero. The
+    direction comes from rejection sampling in the unit disk (only +, *, /
+    and sqrt, all correctly rounded, so the NumPy reference gets the same
+    bits; sin/cos differ between libraries).
+    """
+    m = s.pending[i, j]
+    if m > 0:
+        L = s.nq.shape[0]
+        rmax = s.rmax[i, j]
+        nb = s.nbounce[i, j] - 1  # index of the bounce that set this mass aside
+        k = rng.combine(rng.combine(seed_key, ti.cast(shake, ti.u32)),
+                        ti.cast(i * L + j, ti.u32))
+        k = rng.combine(k, ti.cast(nb, ti.u32))
+        npackets = m // Q + 1
+        left = m - (npackets - 1) * Q
+        hops = 0
+        for p in range(npackets):
+            mass = Q if p < npackets - 1 else left
+            if mass > 0:
+                kp = rng.combine(k, ti.cast(p, ti.u32))
+                r = rng.uniform01(rng.combine(kp, ti.u32(0))) * rmax
+                cx = 1.0
+                cy = 0.0
+                for a in range(MAX_ATTEMPTS):
+                    x = 2.0 * rng.uniform01(rng.combine(kp, ti.cast(2 * a + 1, ti.u32))) - 1.0
+                    y = 2.0 * rng.uniform01(rng.combine(kp, ti.cast(2 * a + 2, ti.u32))) - 1.0
+                    r2 = x * x + y * y
+                    if r2 > 0.0 and r2 <= 1.0:
+                        rr = ti.sqrt(r2)
+                        cx = x / rr
+                        cy = y / rr
+                        break
+                di = ti.cast(r * cx, ti.i32)  # truncation toward zero
+                dj = ti.cast(r * cy, ti.i32)
+                ti2 = (i + di) % L
+                tj2 = (j + dj) % L
+                ti.atomic_add(s.nq[ti2, tj2], mass)
+                if di != 0 or dj != 0:
+                    hops += 1
+        s.pending[i, j] = 0
+        s.row_hops[i] += hops

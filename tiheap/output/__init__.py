@@ -1,0 +1,1 @@
+"""Rendering of density fields: colour map, bitmap font, PNG frames and movies."""

@@ -1,0 +1,306 @@
+"""The single description of a run: model parameters, their units and defaults.
+
+Units (see docs/model.md): lateral lengths in lattice spacings a (one grain
+diameter); velocities in U0 (a typical take-off speed); times in U0/g, so
+g = U0 = 1 in code units. Heights h are in U0^2/g.
+
+`Params` is frozen and validated once, on construction; everything that
+runs takes a `Params` and trusts it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from .errors import ParameterError
+
+#: Largest lattice side whose L x L field Taichi can index (32-bit indices).
+L_MAX = 46340
+
+#: Physical hop-range scale: xi = 75 sqrt(3) U0^2 / (2 g) with U0 = 3 cm/s,
+#: g = 981 cm/s^2, in millimetres. Divided by the grain diameter (mm) it gives
+#: xi in lattice units.
+XI_PHYSICAL_MM = 75.0 * math.sqrt(3.0) * 3.0**2 / (2.0 * 981.0) * 10.0
+
+#: One grain is held as this many integer mass quanta (fixed point), so that
+#: hops and avalanche fluxes conserve mass exactly and add up in any order.
+QUANTA_PER_GRAIN = 1 << 16
+
+#: Largest density a site may reach before the i32 quanta would overflow.
+N_SITE_MAX = (2**31 - 1) / QUANTA_PER_GRAIN
+
+
+def xi_from_grain_diameter(d_mm: float) -> float:
+    """Hop-range scale in lattice units for grains of diameter `d_mm` (mm)."""
+    if not (isinstance(d_mm, int | float) and math.isfinite(d_mm) and d_mm > 0):
+        raise ParameterError(f"grain diameter must be a positive number of mm, got {d_mm!r}")
+    return XI_PHYSICAL_MM / float(d_mm)
+
+
+# name -> (unit, one-line meaning); also the CLI help text.
+DOCS: dict[str, tuple[str, str]] = {
+    "L": ("sites", "lattice side (periodic L x L)"),
+    "nbar": ("grains", "mean thickness of the initial layer"),
+    "delta": ("1", "initial noise: n uniform in [nbar(1-delta), nbar(1+delta)]"),
+    "gamma": ("U0", "shaking intensity: impact speed on the plate"),
+    "n0sq": ("grains^2", "restitution alpha(n) = n0sq / (n^2 + n1sq): numerator"),
+    "n1sq": ("grains^2", "restitution alpha(n) = n0sq / (n^2 + n1sq): width"),
+    "xi": ("a", "hop-range scale: Rmax = xi (u/U0)^2"),
+    "nu": ("a^2 g/U0", "lateral velocity coupling"),
+    "eta": ("1", "avalanche rate (convergence speed of relaxation only)"),
+    "theta_c": ("rad", "angle of repose; tan(theta_c) = 1/sqrt(beta)"),
+    "cutoff": ("1", "avalanche stops when every face slope <= tan(theta_c)(1+cutoff)"),
+    "shakes": ("shakes", "number of shake cycles K"),
+    "seed": ("1", "random seed (every random number derives from it)"),
+    "dt": ("U0/g", "RK4 flight time step"),
+    "avalanche_dt": ("1/eta", "pseudo-time advanced by one avalanche sweep"),
+    "max_sweeps": ("sweeps", "give up (error) if an avalanche needs more sweeps"),
+    "max_flight_time": ("U0/g", "give up (error) if a flight phase lasts longer"),
+}
+
+
+@dataclass(frozen=True)
+class Params:
+    """Every number that decides a run's physics. Defaults are MODEL.md's."""
+
+    L: int = 128
+    nbar: float = 1.0
+    delta: float = 0.1
+    gamma: float = 7.0
+    n0sq: float = 1.0 / 3.0
+    n1sq: float = 2.0 / 3.0
+    xi: float = 5.959
+    nu: float = 1.0
+    eta: float = 1.0
+    theta_c: float = math.pi / 6.0
+    cutoff: float = 0.01
+    shakes: int = 50
+    seed: int = 0
+    # Numerical parameters (not in MODEL.md's table; see docs/model.md).
+    dt: float = 0.02
+    avalanche_dt: float = 0.05
+    max_sweeps: int = 1_000_000
+    max_flight_time: float = 1.0e4
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+    # ---- derived numbers -------------------------------------------------
+    @property
+    def beta(self) -> float:
+        """beta = 1 / tan^2(theta_c)."""
+        return 1.0 / math.tan(self.theta_c) ** 2
+
+    @property
+    def slope_c(self) -> float:
+        """Critical slope tan(theta_c) = 1/sqrt(beta)."""
+        return math.tan(self.theta_c)
+
+    @property
+    def slope_stop(self) -> float:
+        """Avalanche stops once every face slope is at most this."""
+        return math.tan(self.theta_c) * (1.0 + self.cutoff)
+
+    def alpha(self, n: float) -> float:
+        """Restitution coefficient alpha(n) = n0sq / (n^2 + n1sq)."""
+        return self.n0sq / (n * n + self.n1sq)
+
+    def gamma_0(self, nbar: float | None = None) -> float:
+        """Mean-field depinning threshold of a uniform layer of thickness nbar."""
+        nb = self.nbar if nbar is None else nbar
+        return math.sqrt(1.0 / self.xi) * (nb * nb + self.n1sq) / self.n0sq
+
+    @property
+    def rmax_launch_max(self) -> float:
+        """Largest hop range any launch can produce (at n -> 0)."""
+        return self.xi * (self.gamma * self.n0sq / self.n1sq) ** 2
+
+    # ---- (de)serialisation ---------------------------------------------
+    def replace(self, **changes: Any) -> Params:
+        """A copy with some parameters changed (validated again)."""
+        unknown = set(changes) - set(names())
+        if unknown:
+            raise ParameterError(_unknown_message(unknown))
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Params:
+        unknown = set(data) - set(names())
+        if unknown:
+            raise ParameterError(_unknown_message(unknown))
+        return cls(**data)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Params:
+        """Load the model parameters of a config file (run options ignored)."""
+        model, _run = load_config(path)
+        return cls.from_dict(model)
+
+
+def names() -> list[str]:
+    return [f.name for f in fields(Params)]
+
+
+_INT_FIELDS = {"L", "shakes", "seed", "max_sweeps"}
+
+
+def _unknown_message(unknown: set[str]) -> str:
+    return (
+        f"unknown parameter(s) {', '.join(sorted(unknown))}; "
+        f"known: {', '.join(names())}"
+    )
+
+
+def _check_type(name: str, value: Any) -> None:
+    if isinstance(value, bool):
+        raise ParameterError(f"{name} must be a number, got a boolean ({value})")
+    if name in _INT_FIELDS:
+        if not isinstance(value, int):
+            raise ParameterError(f"{name} must be an integer, got {value!r}")
+    elif not isinstance(value, int | float):
+        raise ParameterError(f"{name} must be a number, got {value!r}")
+    elif not math.isfinite(value):
+        raise ParameterError(f"{name} must be finite, got {value}")
+
+
+def _validate(p: Params) -> None:
+    for f in fields(p):
+        _check_type(f.name, getattr(p, f.name))
+    # Floats given as ints (e.g. gamma = 7 in TOML) are stored as floats so
+    # that outputs and comparisons do not depend on how the user wrote them.
+    for f in fields(p):
+        v = getattr(p, f.name)
+        if f.name not in _INT_FIELDS and isinstance(v, int):
+            object.__setattr__(p, f.name, float(v))
+
+    def need(cond: bool, msg: str) -> None:
+        if not cond:
+            raise ParameterError(msg)
+
+    need(4 <= p.L <= L_MAX, f"L must be between 4 and {L_MAX} (Taichi's 32-bit field "
+         f"index limit for an L x L field), got {p.L}")
+    need(p.gamma > 0, f"gamma (impact speed in units of U0) must be > 0, got {p.gamma}")
+    need(p.nbar > 0, f"nbar (mean layer thickness in grains) must be > 0, got {p.nbar}")
+    need(0 <= p.delta < 1, f"delta (relative initial noise) must be in [0, 1), got {p.delta}")
+    need(p.n0sq > 0, f"n0sq must be > 0, got {p.n0sq}")
+    need(p.n1sq > 0, f"n1sq must be > 0 (alpha(0) = n0sq/n1sq), got {p.n1sq}")
+    need(p.n0sq < p.n1sq, f"n0sq must be < n1sq so that restitution alpha(n) < 1 "
+         f"(energy is lost at every bounce), got n0sq={p.n0sq}, n1sq={p.n1sq}")
+    need(p.xi > 0, f"xi (hop-range scale, lattice units) must be > 0, got {p.xi}")
+    need(p.nu >= 0, f"nu (lateral coupling) must be >= 0, got {p.nu}")
+    need(p.eta > 0, f"eta (avalanche rate) must be > 0, got {p.eta}")
+    need(0 < p.theta_c < math.pi / 2, f"theta_c (angle of repose, radians) must be in "
+         f"(0, pi/2), got {p.theta_c}")
+    need(p.cutoff >= 1e-3, f"cutoff must be >= 0.001 (finer cutoffs fall below the "
+         f"mass quantum of the fixed-point density), got {p.cutoff}")
+    need(p.cutoff <= 1.0, f"cutoff must be <= 1, got {p.cutoff}")
+    need(p.shakes >= 0, f"shakes must be >= 0, got {p.shakes}")
+    need(0 <= p.seed < 2**32, f"seed must be in [0, 2^32), got {p.seed}")
+    need(p.dt > 0, f"dt (flight time step, units U0/g) must be > 0, got {p.dt}")
+    # RK4 is stable for the lattice Laplacian (eigenvalues down to -8 nu) when
+    # 8 nu dt < 2.78; keep a margin.
+    need(p.nu * p.dt <= 0.3, f"nu*dt must be <= 0.3 for a stable RK4 flight step, got "
+         f"nu*dt = {p.nu * p.dt:g}; lower dt")
+    # Landing is found inside a step; a step must be short against the
+    # shortest flight that still moves mass, 2 u_min/g with xi u_min^2 = 1.
+    need(p.dt <= 0.1 * 2.0 / math.sqrt(p.xi), f"dt must be <= {0.2 / math.sqrt(p.xi):.4g} "
+         f"(a tenth of the shortest flight that moves mass, 2/sqrt(xi)), got {p.dt}")
+    need(0 < p.avalanche_dt * p.eta <= 0.125, f"eta*avalanche_dt must be in (0, 0.125] for "
+         f"a stable avalanche sweep, got {p.eta * p.avalanche_dt:g}")
+    need(p.max_sweeps >= 1, f"max_sweeps must be >= 1, got {p.max_sweeps}")
+    need(p.max_flight_time > 0, f"max_flight_time must be > 0, got {p.max_flight_time}")
+    need(p.rmax_launch_max < 1e8, f"the hop range xi (alpha gamma)^2 reaches "
+         f"{p.rmax_launch_max:.3g} lattice sites; it must stay below 1e8 (gamma too large)")
+    need(p.nbar * (1 + p.delta) < 0.5 * N_SITE_MAX, f"nbar is too large for the fixed-point "
+         f"density (a site holds at most {N_SITE_MAX:.0f} grains)")
+
+
+# ---- config files ---------------------------------------------------------
+
+#: Run options a config file may set in a [run] table (or at top level).
+RUN_OPTIONS = ("arch", "threads", "out", "frame_every", "movie", "quiet")
+#: Provenance keys that tiheap writes into params.toml; ignored on load.
+PROVENANCE = ("tiheap_version", "git_revision", "arch_used", "threads_used", "created")
+
+
+def load_config(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Read a TOML config into (model parameters, run options), unvalidated.
+
+    Model parameters are top-level keys; run options may sit at top level or
+    in a [run] table, which is also where tiheap writes its provenance, so an
+    output's params.toml is itself a valid config.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise ParameterError(f"config file {path} does not exist") from None
+    except IsADirectoryError:
+        raise ParameterError(f"config file {path} is a directory") from None
+    except OSError as e:
+        raise ParameterError(f"cannot read config file {path}: {e.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ParameterError(f"config file {path} is not UTF-8 text") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ParameterError(f"config file {path} is not valid TOML: {e}") from None
+    return split_config(data, source=str(path))
+
+
+def split_config(data: dict[str, Any], source: str = "config") -> tuple[dict, dict]:
+    model: dict[str, Any] = {}
+    run: dict[str, Any] = {}
+    known = set(names())
+    for key, value in data.items():
+        if key == "run" and isinstance(value, dict):
+            for rk, rv in value.items():
+                if rk in RUN_OPTIONS:
+                    run[rk] = rv
+                elif rk not in PROVENANCE:
+                    raise ParameterError(f"{source}: unknown key run.{rk}; known run options: "
+                                         f"{', '.join(RUN_OPTIONS)}")
+        elif key in known:
+            model[key] = value
+        elif key in RUN_OPTIONS:
+            run[key] = value
+        else:
+            raise ParameterError(f"{source}: unknown key {key!r}; known: "
+                                 f"{', '.join(names() + list(RUN_OPTIONS))}")
+    return model, run
+
+
+def to_toml(p: Params, run: dict[str, Any] | None = None) -> str:
+    """TOML text for the parameters (and an optional [run] table)."""
+    lines = ["# tiheap run parameters (units: lengths a, velocities U0, times U0/g)"]
+    for key, value in p.to_dict().items():
+        unit, meaning = DOCS[key]
+        lines.append(f"{key} = {_toml_value(value)}  # [{unit}] {meaning}")
+    if run:
+        lines.append("")
+        lines.append("[run]")
+        for key, value in run.items():
+            if value is not None:
+                lines.append(f"{key} = {_toml_value(value)}")
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)  # repr round-trips a float exactly
+    s = str(v).replace("\\", "\\\\").replace('"', '\\"')
+    return f'"{s}"'

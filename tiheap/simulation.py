@@ -1,0 +1,214 @@
+"""The shake loop: one `Simulation` owns the state and drives the kernels.
+
+Output, progress and checks are callbacks attached to the simulation, each
+called on its own schedule, so the loop itself never grows special cases
+(the shape of Oceananigans' Simulation/OutputWriter and py-pde's trackers).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from . import backend
+from .errors import SimulationGuardError
+from .params import QUANTA_PER_GRAIN, Params
+
+#: RK4 steps per kernel launch (unrolled); the host checks `flying_count`
+#: after each launch. Steps after the last landing are exact no-ops.
+STEPS_PER_LAUNCH = 8
+#: Avalanche sweep pairs per host convergence check.
+SWEEP_PAIRS_PER_CHECK = 4
+
+
+@dataclass(frozen=True)
+class ShakeRecord:
+    """Observables and diagnostics after shake k (k = 0: the initial layer)."""
+
+    k: int
+    V: float  # heaplet volume l^3
+    l: float  # heaplet length sum n^2 / sum n  # noqa: E741
+    mass: float  # total mass in grains
+    mass_drift: int  # mass minus initial mass, in quanta (must be 0)
+    n_max: float  # largest density
+    flight_time: float  # time from launch to the last settling (U0/g)
+    flight_steps: int  # RK4 steps taken until every site settled
+    bounces: int  # rebounds that redistributed mass, launch included
+    hops: int  # packets that left their site
+    sweeps: int  # avalanche sweeps until the cutoff was met
+    rmax_max: float  # largest hop range met (lattice units)
+    wall_s: float  # wall-clock seconds for this shake
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+#: Column order of series.csv.
+SERIES_COLUMNS = tuple(ShakeRecord.__dataclass_fields__)
+
+
+class Callback:
+    """Something called after every `every`-th shake (and once at k = 0).
+
+    Subclasses override any of `start`, `__call__` and `finish`.
+    """
+
+    every: int = 1
+
+    def start(self, sim: Simulation) -> None:  # noqa: B027 - optional hook
+        pass
+
+    def __call__(self, sim: Simulation, record: ShakeRecord) -> None:  # noqa: B027
+        pass
+
+    def finish(self, sim: Simulation) -> None:  # noqa: B027
+        pass
+
+    def due(self, k: int, last: int) -> bool:
+        return k % self.every == 0 or k == last
+
+
+class Simulation:
+    """A run: parameters, lattice state, shake counter and attached callbacks.
+
+    `Simulation(params)` starts Taichi on the CPU if nothing started it yet;
+    call `tiheap.backend.init` first to choose another arch.
+    """
+
+    def __init__(self, params: Params, callbacks: Iterable[Callback] = ()) -> None:
+        self.params = params
+        self.arch = backend.current() or backend.init("cpu")
+        from .state import State  # imported here: needs Taichi initialised
+
+        self.state = State(params.L)
+        self.callbacks: list[Callback] = list(callbacks)
+        self.k = 0
+        self.records: list[ShakeRecord] = []
+        self._init_layer()
+        self.mass0 = self._mass_quanta()
+        self.records.append(self._observe(0, None, wall=0.0))
+
+    # ---- public API ---------------------------------------------------
+    def add_callback(self, cb: Callback) -> None:
+        self.callbacks.append(cb)
+
+    @property
+    def record(self) -> ShakeRecord:
+        """The latest record."""
+        return self.records[-1]
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """n (grains), h and u as NumPy arrays."""
+        return self.state.arrays()
+
+    def density(self) -> np.ndarray:
+        return self.state.n_numpy()
+
+    def run(self, shakes: int | None = None) -> list[ShakeRecord]:
+        """Advance to shake `shakes` (default: params.shakes), calling callbacks."""
+        last = self.params.shakes if shakes is None else shakes
+        for cb in self.callbacks:
+            cb.start(self)
+        try:
+            if self.k == 0:
+                for cb in self.callbacks:
+                    cb(self, self.record)
+            while self.k < last:
+                rec = self.shake()
+                for cb in self.callbacks:
+                    if cb.due(rec.k, last):
+                        cb(self, rec)
+        finally:
+            for cb in self.callbacks:
+                cb.finish(self)
+        return self.records
+
+    def shake(self) -> ShakeRecord:
+        """One whole shake: launch, flight and bounces until all settle, avalanche."""
+        from .kernels import avalanche, flight
+
+        p, s = self.params, self.state
+        t0 = time.perf_counter()
+        k = self.k + 1
+        seed = np.uint32(p.seed)
+        flight.launch(s, seed, k, p.gamma, p.xi, p.n0sq, p.n1sq)
+        step = 0
+        max_steps = math.ceil(p.max_flight_time / p.dt)
+        while s.flying_count[None] > 0:
+            if step >= max_steps:
+                raise SimulationGuardError(
+                    f"shake {k}: flight still going after t = {step * p.dt:g} U0/g "
+                    f"(max_flight_time); nu or gamma may be too large")
+            flight.steps(s, STEPS_PER_LAUNCH, step, p.dt, p.nu, seed, k, p.xi, p.n0sq, p.n1sq)
+            step += STEPS_PER_LAUNCH
+        steps_taken = self._flight_steps(step)
+        avalanche.reset(s)
+        stop2 = p.slope_stop**2
+        edt = p.eta * p.avalanche_dt
+        while True:
+            for _ in range(SWEEP_PAIRS_PER_CHECK):
+                avalanche.sweep_pair(s, p.slope_c, stop2, p.beta, edt)
+            if s.active[None] == 0:
+                break
+            if s.sweeps[None] >= p.max_sweeps:
+                raise SimulationGuardError(
+                    f"shake {k}: avalanche not converged after {s.sweeps[None]} sweeps "
+                    f"(max_sweeps); steepest slopes remain above the cutoff")
+        self.k = k
+        rec = self._observe(k, steps_taken, wall=time.perf_counter() - t0)
+        self.records.append(rec)
+        return rec
+
+    # ---- internals ----------------------------------------------------
+    def _init_layer(self) -> None:
+        from .kernels import observe
+
+        p = self.params
+        observe.init_layer(self.state, np.uint32(p.seed), p.nbar, p.delta)
+
+    def _mass_quanta(self) -> int:
+        from .kernels import observe
+
+        observe.row_sums(self.state)
+        return int(self.state.row_mass.to_numpy().sum())
+
+    def _flight_steps(self, step_upper: int) -> int:
+        # Steps actually needed: the last settling happened in step
+        # floor(t_settle / dt); later steps of the launch batch were no-ops.
+        t = float(self.state.t_settle[None])
+        return 0 if t <= 0 else min(step_upper, int(t / self.params.dt) + 1)
+
+    def _observe(self, k: int, steps: int | None, wall: float) -> ShakeRecord:
+        from .kernels import observe
+
+        s = self.state
+        observe.row_sums(s)
+        mass_q = int(s.row_mass.to_numpy().sum())
+        n2 = float(s.row_n2.to_numpy().sum())
+        bad = int(s.row_bad.to_numpy().sum())
+        nmax_q = int(s.row_nmax.to_numpy().max())
+        if bad:
+            raise SimulationGuardError(
+                f"shake {k}: {bad} site(s) with NaN/inf height or velocity or negative density")
+        drift = mass_q - (self.mass0 if k else mass_q)
+        if drift != 0:
+            raise SimulationGuardError(
+                f"shake {k}: total mass changed by {drift} quanta (must be exactly 0)")
+        mass = mass_q / QUANTA_PER_GRAIN
+        ell = n2 / mass if mass > 0 else 0.0
+        first = k == 0
+        return ShakeRecord(
+            k=k, V=ell**3, l=ell, mass=mass, mass_drift=drift,
+            n_max=nmax_q / QUANTA_PER_GRAIN,
+            flight_time=0.0 if first else float(s.t_settle[None]),
+            flight_steps=0 if first else int(steps or 0),
+            bounces=0 if first else int(s.row_bounces.to_numpy().astype(np.int64).sum()),
+            hops=0 if first else int(s.row_hops.to_numpy().astype(np.int64).sum()),
+            sweeps=0 if first else int(s.sweeps[None]),
+            rmax_max=0.0 if first else float(s.rmax_max[None]),
+            wall_s=wall,
+        )
