@@ -8,6 +8,8 @@ used). An arch named explicitly that cannot start is a `BackendError`.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import sys
 import warnings
@@ -111,7 +113,10 @@ def _start(name: str, threads: int | None) -> Architecture:
     if name == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
     try:
-        ti.init(**kwargs)
+        # ti.init prints "[Taichi] Starting on arch=..." unconditionally;
+        # tiheap reports the arch itself.
+        with contextlib.redirect_stdout(io.StringIO()):
+            ti.init(**kwargs)
     except Exception as e:  # Taichi raises RuntimeError or its own types
         raise BackendError(f"arch {name} is not available here: {e}".strip()) from None
     actual = ti.lang.impl.current_cfg().arch

@@ -1,1 +1,1 @@
-"""Rendering of density fields: colour map, bitmap font, PNG frames and movies."""
+"""Output: rendering, movies, series and state files, run directories."""

@@ -1,0 +1,133 @@
+"""Command line: `python -m tiheap [run] [options]`. A thin layer, no physics.
+
+A user's mistake (bad parameter, unreadable config, unavailable arch, an
+output directory that exists) is one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .errors import UserError
+from .params import DOCS, Params, load_config, xi_from_grain_diameter
+
+SUBCOMMANDS = ("run",)
+
+# CLI flag -> parameter name (flags use dashes, TOML keys underscores).
+_PARAM_FLAGS = ["L", "gamma", "nbar", "delta", "shakes", "seed", "xi", "nu", "eta", "cutoff",
+                "theta_c", "n0sq", "n1sq", "dt", "avalanche_dt", "max_sweeps",
+                "max_flight_time"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit code 2
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _number(kind):
+    def parse(text: str):
+        try:
+            return kind(text)
+        except ValueError:
+            what = "an integer" if kind is int else "a number"
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    defaults = Params()
+    ap = _Parser(prog="tiheap", description="Simulate a vertically shaken granular layer "
+                 "(continuum sheet + grain hopping) on Taichi.",
+                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    sub = ap.add_subparsers(dest="command", parser_class=_Parser)
+    run = sub.add_parser("run", help="run one simulation (the default command)",
+                         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                         description="Run one simulation and write series.csv, frames, a "
+                         "movie, final.npz and params.toml into a fresh output directory.")
+    g = run.add_argument_group("machine")
+    g.add_argument("--arch", default=None, choices=["cpu", "cuda", "vulkan", "metal", "gpu"],
+                   help="Taichi backend (default: cpu); gpu tries cuda then vulkan, then "
+                   "falls back to cpu")
+    g.add_argument("--threads", type=_number(int), default=None,
+                   help="CPU threads (default: all cores)")
+    g = run.add_argument_group("model parameters (units: a, U0, U0/g; see docs/model.md)")
+    g.add_argument("--config", type=Path, default=None,
+                   help="TOML file with any of these names; flags override it")
+    for name in _PARAM_FLAGS:
+        unit, meaning = DOCS[name]
+        kind = int if isinstance(getattr(defaults, name), int) else float
+        flag = "--" + name.replace("_", "-")
+        g.add_argument(flag, dest=name, type=_number(kind), default=None,
+                       help=f"{meaning} [{unit}] (default: {getattr(defaults, name):g})")
+    g.add_argument("--grain-diameter", type=_number(float), default=None, metavar="MM",
+                   help="derive xi from the grain diameter in mm (xi = 5.959 at 1 mm)")
+    g = run.add_argument_group("output")
+    g.add_argument("--out", type=Path, default=None,
+                   help="output directory (default: a fresh directory under runs/)")
+    g.add_argument("--frame-every", type=_number(int), default=None, metavar="F",
+                   help="a PNG frame every F shakes (default: about 50 frames)")
+    g.add_argument("--movie", choices=["gif", "mp4", "none"], default=None,
+                   help="movie format (default: gif)")
+    g.add_argument("--quiet", action="store_true", default=None,
+                   help="no progress bar and no summary")
+    return ap
+
+
+def _params_and_options(args: argparse.Namespace):
+    from .job import RunOptions
+
+    model, run = ({}, {})
+    if args.config is not None:
+        model, run = load_config(args.config)
+    for name in _PARAM_FLAGS:
+        v = getattr(args, name)
+        if v is not None:
+            model[name] = v
+    if args.grain_diameter is not None:
+        if args.xi is not None:
+            raise UserError("give either --xi or --grain-diameter, not both")
+        model["xi"] = xi_from_grain_diameter(args.grain_diameter)
+    for key in ("arch", "threads", "out", "frame_every", "movie", "quiet"):
+        v = getattr(args, key)
+        if v is not None:
+            run[key] = v
+    params = Params.from_dict(model)
+    opts = RunOptions(
+        arch=str(run.get("arch", "cpu")),
+        threads=run.get("threads"),
+        out=Path(run["out"]) if run.get("out") is not None else None,
+        frame_every=run.get("frame_every"),
+        movie=str(run.get("movie", "gif")),
+        quiet=bool(run.get("quiet", False)),
+    )
+    if opts.frame_every is not None and (isinstance(opts.frame_every, bool)
+                                         or not isinstance(opts.frame_every, int)
+                                         or opts.frame_every < 1):
+        raise UserError(f"frame_every must be a positive integer, got {opts.frame_every!r}")
+    return params, opts
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or (argv[0] not in SUBCOMMANDS and argv[0] not in ("-h", "--help")):
+        argv = ["run", *argv]
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "run":
+            from .job import run_job
+
+            params, opts = _params_and_options(args)
+            result = run_job(params, opts)
+            if not opts.quiet:
+                print(result.summary())
+            return 0
+    except UserError as e:
+        print(f"tiheap: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("tiheap: interrupted; outputs written so far are kept", file=sys.stderr)
+        return 130
+    return 0
