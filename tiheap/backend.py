@@ -107,7 +107,7 @@ def _start(name: str, threads: int | None) -> Architecture:
         default_fp=ti.f32,
         default_ip=ti.i32,
         enable_fallback=False,
-        log_level=ti.WARN,
+        log_level=ti.ERROR,  # Taichi C++ warnings (e.g. "libcuda not found") are ours to report
         random_seed=0,  # tiheap never uses ti.random(); see kernels/rng.py
     )
     if name == "cpu":
@@ -118,7 +118,8 @@ def _start(name: str, threads: int | None) -> Architecture:
         with contextlib.redirect_stdout(io.StringIO()):
             ti.init(**kwargs)
     except Exception as e:  # Taichi raises RuntimeError or its own types
-        raise BackendError(f"arch {name} is not available here: {e}".strip()) from None
+        raise BackendError(f"arch {name} is not available on this machine "
+                           f"(Taichi says: {str(e).strip() or type(e).__name__})") from None
     actual = ti.lang.impl.current_cfg().arch
     if actual != ti_arch:
         ti.reset()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 
@@ -82,9 +83,11 @@ class Simulation:
     def __init__(self, params: Params, callbacks: Iterable[Callback] = ()) -> None:
         self.params = params
         self.arch = backend.current() or backend.init("cpu")
-        from .state import State  # imported here: needs Taichi initialised
+        from . import state as _state  # imported here: needs Taichi initialised
 
-        self.state = State(params.L)
+        self.state = _state.acquire(params.L)
+        # Hand the fields back for reuse when this simulation is closed or dropped.
+        self._finalizer = weakref.finalize(self, _state.release, self.state)
         self.callbacks: list[Callback] = list(callbacks)
         self.k = 0
         self.records: list[ShakeRecord] = []
@@ -93,6 +96,16 @@ class Simulation:
         self.records.append(self._observe(0, None, wall=0.0))
 
     # ---- public API ---------------------------------------------------
+    def close(self) -> None:
+        """Release the lattice fields for reuse by a later Simulation."""
+        self._finalizer()
+
+    def __enter__(self) -> Simulation:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def add_callback(self, cb: Callback) -> None:
         self.callbacks.append(cb)
 

@@ -67,3 +67,20 @@ class State:
         if nq.shape != (self.L, self.L):
             raise ValueError(f"density array has shape {nq.shape}, expected {(self.L, self.L)}")
         self.nq.from_numpy(nq.astype(np.int32))
+
+
+# Taichi compiles a kernel once per distinct set of fields it is given, so a
+# fresh State per run would recompile everything (seconds). Runs in one
+# process (tests, sweep workers) therefore reuse released States of the same L.
+_pool: dict[int, list[State]] = {}
+
+
+def acquire(L: int) -> State:
+    """A State for an L x L lattice: a released one if there is one, else new."""
+    free = _pool.get(L)
+    return free.pop() if free else State(L)
+
+
+def release(state: State) -> None:
+    """Give a State back for reuse; its contents are overwritten by the next user."""
+    _pool.setdefault(state.L, []).append(state)

@@ -1,0 +1,190 @@
+"""The command line: the default run's outputs, and one-line errors for bad input."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def tiheap(*args: str, cwd: Path | None = None, timeout: float = 300):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", "tiheap", *args], capture_output=True,
+                          text=True, cwd=cwd, env=env, timeout=timeout)
+
+
+def check_outputs(out: Path, L: int, shakes: int, movie: str = "gif") -> None:
+    params = tomllib.loads((out / "params.toml").read_text())
+    assert params["L"] == L and params["shakes"] == shakes
+    assert params["run"]["arch_used"] == "cpu" and params["run"]["threads_used"] >= 1
+    assert params["run"]["tiheap_version"]
+    with (out / "series.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["k"]) for r in rows] == list(range(shakes + 1))
+    for col in ("k", "V", "l", "mass", "n_max", "flight_time", "bounces", "hops", "sweeps"):
+        assert col in rows[0]
+    assert all(int(r["mass_drift"]) == 0 for r in rows)
+    frames = sorted((out / "frames").glob("*.png"))
+    assert frames, "no frames written"
+    img = iio.imread(frames[-1])
+    assert img.ndim == 3 and img.shape[0] >= 256 and img.shape[1] >= 256
+    if movie != "none":
+        assert (out / f"movie.{movie}").stat().st_size > 0
+    final = np.load(out / "final.npz")
+    for name in ("n", "h", "u"):
+        assert final[name].shape == (L, L)
+    assert (final["n"] >= 0).all()
+    # The final state and the last series row describe the same layer.
+    n = final["n"]
+    assert np.isclose(n.sum(), float(rows[-1]["mass"]), rtol=1e-12)
+    assert np.isclose((n**2).sum() / n.sum(), float(rows[-1]["l"]), rtol=1e-9)
+
+
+def test_default_run_writes_every_output(tmp_path):
+    """The README's first command, exactly (default configuration, L = 128, 50 shakes)."""
+    out = tmp_path / "default"
+    r = tiheap("--arch", "cpu", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    check_outputs(out, L=128, shakes=50)
+    assert "shakes/s" in r.stdout and "mass drift 0" in r.stdout
+    assert str(out) in r.stdout
+    assert len(list((out / "frames").glob("*.png"))) == 51
+
+
+def test_config_file_and_flag_override(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("L = 16\nshakes = 3\ngamma = 9.0\n[run]\nmovie = \"mp4\"\nframe_every = 2\n")
+    out = tmp_path / "run"
+    r = tiheap("run", "--config", str(cfg), "--shakes", "4", "--out", str(out), "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == ""
+    check_outputs(out, L=16, shakes=4, movie="mp4")
+    params = tomllib.loads((out / "params.toml").read_text())
+    assert params["gamma"] == 9.0
+    assert len(list((out / "frames").glob("*.png"))) == 3  # k = 0, 2, 4
+    # params.toml is itself a valid config: rerunning it gives the same series.
+    out2 = tmp_path / "again"
+    r = tiheap("run", "--config", str(out / "params.toml"), "--out", str(out2), "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert (out / "series.csv").read_text().split("\n")[1].split(",")[:10] == \
+        (out2 / "series.csv").read_text().split("\n")[1].split(",")[:10]
+
+
+def test_default_out_dir_is_fresh(tmp_path):
+    for _ in range(2):
+        r = tiheap("--L", "8", "--shakes", "1", "--movie", "none", "--quiet", cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+    runs = list((tmp_path / "runs").iterdir())
+    assert len(runs) == 2
+
+
+def test_help_lists_options_with_units_and_defaults():
+    r = tiheap("run", "--help")
+    assert r.returncode == 0
+    for flag in ("--arch", "--threads", "--config", "--L", "--gamma", "--nbar", "--delta",
+                 "--shakes", "--seed", "--xi", "--nu", "--eta", "--cutoff", "--out",
+                 "--frame-every", "--movie", "--quiet"):
+        assert flag in r.stdout
+    assert "U0" in r.stdout and "default: 7" in r.stdout
+
+
+BAD_INPUTS = [
+    (["--gamma", "0"], "gamma"),
+    (["--gamma", "-1"], "gamma"),
+    (["--nbar", "0"], "nbar"),
+    (["--L", "3"], "L must be"),
+    (["--L", "50000"], "L must be"),
+    (["--delta", "1"], "delta"),
+    (["--delta", "-0.1"], "delta"),
+    (["--cutoff", "0"], "cutoff"),
+    (["--gamma", "nan"], "finite"),
+    (["--xi", "inf"], "finite"),
+    (["--L", "abc"], "integer"),
+    (["--shakes", "-1"], "shakes"),
+    (["--seed", "-5"], "seed"),
+    (["--arch", "tpu"], "arch"),
+    (["--threads", "0"], "threads"),
+    (["--frame-every", "0"], "frame_every"),
+    (["--config", "/nonexistent/c.toml"], "does not exist"),
+    (["--xi", "3", "--grain-diameter", "1"], "either"),
+]
+
+
+@pytest.mark.parametrize("args,needle", BAD_INPUTS, ids=[" ".join(a) for a, _ in BAD_INPUTS])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, needle):
+    out = tmp_path / "out"
+    r = tiheap(*args, "--out", str(out), "--shakes", "1", cwd=tmp_path) \
+        if "--shakes" not in args else tiheap(*args, "--out", str(out), cwd=tmp_path)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr and needle in lines[0]
+    assert not out.exists(), "a failed start must write nothing"
+
+
+@pytest.mark.parametrize("content,needle", [
+    ("L = 16\nfoo = 1\n", "unknown key"),
+    ("L = [16\n", "not valid TOML"),
+    ("L = \"16\"\n", "integer"),
+    ("gamma = true\n", "boolean"),
+    ("[run]\nbogus = 1\n", "unknown key run.bogus"),
+])
+def test_bad_config_is_one_line_and_exit_2(tmp_path, content, needle):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(content)
+    r = tiheap("--config", str(cfg), "--out", str(tmp_path / "out"))
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr, r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_non_utf8_config(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_bytes(b"L = 16\n# \xff\xfe\n")
+    r = tiheap("--config", str(cfg))
+    assert r.returncode == 2 and "UTF-8" in r.stderr
+
+
+def test_existing_output_directory_is_never_overwritten(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "series.csv").write_text("precious\n")
+    r = tiheap("--L", "8", "--shakes", "1", "--out", str(out))
+    assert r.returncode == 2 and "already exists" in r.stderr
+    assert (out / "series.csv").read_text() == "precious\n"
+
+
+def test_unwritable_output_directory(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    r = tiheap("--L", "8", "--shakes", "1", "--out", str(blocker / "sub"))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_unavailable_arch_is_an_error_not_a_fallback(tmp_path):
+    # Metal exists only on macOS; on this platform naming it must fail cleanly.
+    if sys.platform == "darwin":
+        pytest.skip("metal may be available here")
+    r = tiheap("--arch", "metal", "--L", "8", "--shakes", "1", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "metal" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_gpu_falls_back_to_cpu_with_a_warning(tmp_path):
+    r = tiheap("--arch", "gpu", "--L", "8", "--shakes", "1", "--movie", "none",
+               "--out", str(tmp_path / "o"))
+    assert r.returncode == 0, r.stderr
+    used = tomllib.loads((tmp_path / "o" / "params.toml").read_text())["run"]["arch_used"]
+    assert "running on " + used in r.stdout
+    if used == "cpu":
+        assert "falling back to cpu" in r.stderr

@@ -1,0 +1,421 @@
+"""The three stages of the heaplet volume V(k): onset k0, growth exponent z, saturation ks.
+
+Definition (quote this)
+-----------------------
+The series is V(k) for shakes k = 0..K, V(0) being the initial layer. Only
+the shakes k >= 1 are fitted (the initial layer is not a relaxed state, and
+log k is -inf at k = 0); V(0) plays no part in `fit_stages`. With
+x = ln k and y = ln V, the model is the continuous piecewise-linear function
+
+    f(x) = c                          for x <= x0          (early, flat)
+    f(x) = c + z (x - x0)             for x0 < x < xs      (growth, V ~ k^z)
+    f(x) = c + z (xs - x0)            for x >= xs          (saturated, flat)
+
+with k0 = exp(x0) and ks = exp(xs). Equivalently f = c + z (clip(x, x0, xs) - x0).
+Given (x0, xs) the model is linear in (c, z), which are found by least
+squares; (x0, xs) minimise the residual sum of squares RSS = sum (y - f)^2
+over all fitted points (every point weighted equally in log V):
+
+1. Grid: x0 and xs are searched exhaustively over the fitted data points
+   (x0 = ln k_i, xs = ln k_j), subject to at least `min_growth_points` (3)
+   points with k0 <= k <= ks and at least `min_plateau` (3) points with
+   k >= ks.
+2. Refinement: around the grid optimum, x0 and xs are searched on a fine
+   grid (three zoom passes of 33 x 33 values) within the neighbouring data
+   points, under the same constraints. k0 and ks are therefore real numbers,
+   not integers. k0 is confined to [k_min, k_max] of the fitted points: k0 = 1
+   means growth is already under way at the first shake (onset at or before
+   k = 1, which the data cannot resolve).
+
+Saturation. The same fit is made without the saturated piece (xs = +inf,
+two pieces: c, z, x0). The three-piece model is chosen, `saturated=True`, when
+its Bayesian information criterion is lower,
+
+    BIC = n ln(max(RSS, n 1e-20) / n) + p ln n,   p = 3 (two pieces), 4 (three),
+
+i.e. when ln(RSS2 / RSS3) > ln(n) / n, *and* a plateau of at least
+`min_plateau` points exists (a series that stops within 3 shakes of K
+cannot be called saturated). Otherwise ks = None (no saturation within K).
+
+Growth. The total rise of the chosen fit is logVs - logV0, where
+logV0 = c and logVs = f(xs) (saturated) or f(ln k_max), the fitted value at
+the last shake (unsaturated). The series grew, `grew=True`, when the rise is
+at least `min_rise` = ln 1.5 (the fitted V increases by at least 50%).
+Otherwise `grew=False` and the fit reported is the flat one: k0 = z = ks = None
+(no onset within K), logV0 = logVs = mean of ln V, RSS of that constant.
+Using the fitted rise, not V(K)/V(1), makes the decision insensitive to the
+noise of single points.
+
+`ensemble_fit` fits the ensemble mean of ln V over runs (the log of the
+geometric-mean V), with the same definition, and bootstraps over runs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+__all__ = ["DEFAULT_MIN_RISE", "StageFit", "ensemble_fit", "fit_stages"]
+
+DEFAULT_MIN_RISE = math.log(1.5)
+"""Default `min_rise`: a fitted rise of ln V below ln 1.5 is 'did not grow'."""
+
+_RSS_FLOOR = 1e-20  # per point, in (ln V)^2: the BIC of a noise-free fit stays finite
+_REFINE_N = 33  # points per axis per zoom pass
+_REFINE_PASSES = 3
+
+
+@dataclass(frozen=True)
+class StageFit:
+    """Result of `fit_stages` (definitions in the module docstring).
+
+    k0: onset shake (real), None if `grew` is False.
+    z: growth exponent, d ln V / d ln k in the growth stage; None if not grew.
+    ks: saturation shake (real), None if unsaturated within K or not grew.
+    logV0: ln V of the early flat stage (c).
+    logVs: ln V of the saturated stage, or the fitted ln V at the last shake
+        when unsaturated; equal to logV0 when not grew.
+    rss: residual sum of squares of the reported fit, in (ln V)^2.
+    n_points: number of points fitted (shakes k >= 1).
+    saturated: the three-piece model was chosen.
+    grew: logVs - logV0 >= min_rise.
+    """
+
+    k0: float | None
+    z: float | None
+    ks: float | None
+    logV0: float
+    logVs: float
+    rss: float
+    n_points: int
+    saturated: bool
+    grew: bool
+
+    @property
+    def rise(self) -> float:
+        """logVs - logV0, the fitted total rise of ln V."""
+        return self.logVs - self.logV0
+
+    def predict(self, k: ArrayLike) -> np.ndarray:
+        """The fitted V at shakes k (k >= 1; k < 1 gives the early level)."""
+        ka = np.asarray(k, dtype=np.float64)
+        if not self.grew:
+            return np.full(ka.shape, math.exp(self.logV0))
+        assert self.k0 is not None and self.z is not None
+        x = np.log(np.maximum(ka, 1e-300))
+        x0 = math.log(self.k0)
+        xs = math.log(self.ks) if self.ks is not None else math.inf
+        return np.exp(self.logV0 + self.z * (np.clip(x, x0, xs) - x0))
+
+
+@dataclass(frozen=True)
+class _Piecewise:
+    x0: float
+    xs: float  # +inf for the two-piece model
+    c: float
+    z: float
+    rss: float
+
+
+def _prefix(a: np.ndarray) -> np.ndarray:
+    return np.concatenate(([0.0], np.cumsum(a)))
+
+
+def _grid_rss(x: np.ndarray, y: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """RSS for breakpoints at data points x0 = x[i], xs = x[j] (j == n: no plateau).
+
+    O(1) per pair from prefix sums. Points 0..i have b = 0, points i+1..j-1
+    have b = x - x0, points j..n-1 have b = xs - x0; y is regressed on [1, b].
+    """
+    n = x.size
+    yc = y - y.mean()
+    syy = float(yc @ yc)
+    p1, p2, py, pxy = _prefix(x), _prefix(x * x), _prefix(yc), _prefix(x * yc)
+    a = i + 1
+    nm = (j - a).astype(np.float64)
+    sx = p1[j] - p1[a]
+    sxx = p2[j] - p2[a]
+    sy = py[j] - py[a]
+    sxy = pxy[j] - pxy[a]
+    nt = (n - j).astype(np.float64)
+    syt = py[n] - py[j]
+    x0 = x[i]
+    d = np.where(j < n, x[np.minimum(j, n - 1)] - x0, 0.0)
+    sb = sx - nm * x0 + nt * d
+    sbb = sxx - 2.0 * x0 * sx + nm * x0 * x0 + nt * d * d - sb * sb / n
+    sby = sxy - x0 * sy + d * syt
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rss = syy - sby * sby / sbb
+    return np.where(sbb > 1e-12, rss, np.inf)
+
+
+def _direct(x: np.ndarray, y: np.ndarray, x0: np.ndarray, xs: np.ndarray):
+    """(rss, c, z) for arrays of continuous breakpoints, by regression on [1, b]."""
+    n = x.size
+    ybar = y.mean()
+    yc = y - ybar
+    syy = float(yc @ yc)
+    b = np.clip(x[None, :], x0[:, None], xs[:, None]) - x0[:, None]
+    sb = b.sum(axis=1)
+    sbb = np.einsum("pi,pi->p", b, b) - sb * sb / n
+    sby = b @ yc
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = sby / sbb
+        rss = syy - sby * z
+    ok = sbb > 1e-12
+    rss = np.where(ok, rss, np.inf)
+    z = np.where(ok, z, 0.0)
+    c = ybar - z * sb / n
+    return rss, c, z
+
+
+def _valid(x: np.ndarray, x0: np.ndarray, xs: np.ndarray, min_growth: int, min_plateau: int):
+    n = x.size
+    n_le_xs = np.searchsorted(x, xs, side="right")
+    n_lt_x0 = np.searchsorted(x, x0, side="left")
+    n_ge_xs = n - np.searchsorted(x, xs, side="left")
+    growth = n_le_xs - n_lt_x0
+    ok = (x0 < xs) & (growth >= min_growth)
+    if min_plateau > 0:
+        ok &= (n_ge_xs >= min_plateau) | ~np.isfinite(xs)
+    return ok
+
+
+def _fit_piecewise(
+    x: np.ndarray, y: np.ndarray, saturated: bool, min_growth: int, min_plateau: int
+) -> _Piecewise | None:
+    """Best continuous piecewise-linear fit (two or three pieces), or None if none fits."""
+    n = x.size
+    if saturated:
+        ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+        keep = (jj - ii + 1 >= min_growth) & (n - jj >= min_plateau)
+        i, j = ii[keep], jj[keep]
+    else:
+        i = np.arange(0, n - min_growth + 1)
+        j = np.full(i.shape, n)
+    if i.size == 0:
+        return None
+    rss = _grid_rss(x, y, i, j)
+    best = int(np.argmin(rss))
+    if not np.isfinite(rss[best]):
+        return None
+    ib, jb = int(i[best]), int(j[best])
+
+    # Refinement: continuous breakpoints between the neighbouring data points.
+    lo0, hi0 = x[max(ib - 1, 0)], x[min(ib + 1, n - 1)]
+    if saturated:
+        los, his = x[jb - 1], x[min(jb + 1, n - 1)]
+    else:
+        los = his = math.inf
+    bx0, bxs = float(x[ib]), (float(x[jb]) if saturated else math.inf)
+    brss = math.inf
+    for _ in range(_REFINE_PASSES):
+        g0 = np.linspace(lo0, hi0, _REFINE_N)
+        if saturated:
+            gs = np.linspace(los, his, _REFINE_N)
+            c0, cs = (a.ravel() for a in np.meshgrid(g0, gs, indexing="ij"))
+        else:
+            c0, cs = g0, np.full(g0.shape, math.inf)
+        # Always keep the grid optimum itself as a candidate.
+        c0 = np.append(c0, bx0)
+        cs = np.append(cs, bxs)
+        ok = _valid(x, c0, cs, min_growth, min_plateau)
+        c0, cs = c0[ok], cs[ok]
+        r, _, _ = _direct(x, y, c0, cs)
+        k = int(np.argmin(r))
+        if r[k] <= brss:
+            bx0, bxs, brss = float(c0[k]), float(cs[k]), float(r[k])
+        step0 = (hi0 - lo0) / (_REFINE_N - 1)
+        lo0, hi0 = max(bx0 - 1.5 * step0, x[0]), min(bx0 + 1.5 * step0, x[-1])
+        if saturated:
+            steps = (his - los) / (_REFINE_N - 1)
+            los, his = max(bxs - 1.5 * steps, x[0]), min(bxs + 1.5 * steps, x[-1])
+
+    _, c, z = _direct(x, y, np.array([bx0]), np.array([bxs]))
+    cc, zz = float(c[0]), float(z[0])
+    resid = y - (cc + zz * (np.clip(x, bx0, bxs) - bx0))
+    return _Piecewise(x0=bx0, xs=bxs, c=cc, z=zz, rss=float(resid @ resid))
+
+
+def _bic(rss: float, n: int, p: int) -> float:
+    return n * math.log(max(rss, n * _RSS_FLOOR) / n) + p * math.log(n)
+
+
+def _prepare(k: ArrayLike, V: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    ka = np.asarray(k, dtype=np.float64).ravel()
+    va = np.asarray(V, dtype=np.float64).ravel()
+    if ka.shape != va.shape:
+        raise ValueError(f"k and V differ in length: {ka.size} vs {va.size}")
+    use = ka >= 1.0
+    ka, va = ka[use], va[use]
+    if not np.all(np.isfinite(ka)):
+        raise ValueError("k must be finite")
+    if not (np.all(np.isfinite(va)) and np.all(va > 0.0)):
+        raise ValueError("V must be finite and > 0 at every fitted shake (k >= 1)")
+    order = np.argsort(ka, kind="stable")
+    ka, va = ka[order], va[order]
+    if np.any(np.diff(ka) <= 0.0):
+        raise ValueError("k must not repeat")
+    return np.log(ka), np.log(va)
+
+
+def fit_stages(
+    k: ArrayLike,
+    V: ArrayLike,
+    *,
+    min_rise: float = DEFAULT_MIN_RISE,
+    min_plateau: int = 3,
+    min_growth_points: int = 3,
+) -> StageFit:
+    """Fit the flat / power-law / saturated stages of one series V(k).
+
+    k: shakes (k = 0..K usually; points with k < 1 are not fitted).
+    V: heaplet volume at each k, > 0.
+    min_rise: a fitted rise of ln V below this is `grew=False` (default ln 1.5).
+    min_plateau: fewest points at k >= ks for a saturated stage.
+    min_growth_points: fewest points with k0 <= k <= ks.
+
+    The exact definition is in the module docstring. Raises ValueError when
+    fewer than `min_growth_points + 1` shakes with k >= 1 are given.
+    """
+    if min_plateau < 1 or min_growth_points < 2:
+        raise ValueError("min_plateau must be >= 1 and min_growth_points >= 2")
+    x, y = _prepare(k, V)
+    n = int(x.size)
+    if n < min_growth_points + 1:
+        raise ValueError(f"need at least {min_growth_points + 1} shakes with k >= 1, got {n}")
+
+    two = _fit_piecewise(x, y, False, min_growth_points, min_plateau)
+    three = _fit_piecewise(x, y, True, min_growth_points, min_plateau)
+    assert two is not None  # n >= min_growth_points + 1 guarantees a two-piece candidate
+    saturated = three is not None and _bic(three.rss, n, 4) < _bic(two.rss, n, 3)
+    best = three if saturated else two
+    assert best is not None
+    x_end = best.xs if saturated else float(x[-1])
+    logV0 = best.c
+    logVs = best.c + best.z * (x_end - best.x0)
+
+    if logVs - logV0 >= min_rise:
+        return StageFit(
+            k0=math.exp(best.x0),
+            z=best.z,
+            ks=math.exp(best.xs) if saturated else None,
+            logV0=logV0,
+            logVs=logVs,
+            rss=best.rss,
+            n_points=n,
+            saturated=saturated,
+            grew=True,
+        )
+    c = float(y.mean())
+    r = y - c
+    return StageFit(
+        k0=None,
+        z=None,
+        ks=None,
+        logV0=c,
+        logVs=c,
+        rss=float(r @ r),
+        n_points=n,
+        saturated=False,
+        grew=False,
+    )
+
+
+def _boot_summary(values: list[float | None], n_boot: int) -> dict[str, Any]:
+    v = np.array([np.nan if a is None else a for a in values], dtype=np.float64)
+    v = v[np.isfinite(v)]
+    out: dict[str, Any] = {"defined_frac": v.size / n_boot if n_boot else math.nan}
+    if v.size >= 2:
+        lo, hi = np.percentile(v, [15.865525, 84.134475])
+        out.update(se=float(v.std(ddof=1)), ci68=(float(lo), float(hi)))
+    else:
+        out.update(se=math.nan, ci68=(math.nan, math.nan))
+    return out
+
+
+def ensemble_fit(
+    k: ArrayLike,
+    V_runs: ArrayLike,
+    n_boot: int = 200,
+    seed: int = 0,
+    *,
+    min_rise: float = DEFAULT_MIN_RISE,
+    min_plateau: int = 3,
+    min_growth_points: int = 3,
+) -> dict[str, Any]:
+    """Stage fit of an ensemble of runs, with bootstrap errors over runs.
+
+    k: shakes, shape (n_k,). V_runs: V of each run, shape (n_runs, n_k).
+
+    The ensemble curve is the mean over runs of ln V at each k (the geometric
+    mean of V); it is fitted by `fit_stages` with the given options. The
+    bootstrap draws n_runs runs with replacement, `n_boot` times (NumPy
+    `default_rng(seed)`), and refits the mean ln V of each resample. For each
+    of k0, log10_k0, z, ks the result holds the fit value (NaN if undefined:
+    no growth, or ks when unsaturated) and, over the resamples where it is
+    defined, `<name>_se` (standard deviation, ddof=1), `<name>_ci68` (15.87th
+    and 84.13th percentiles) and `<name>_defined_frac` (fraction of resamples
+    in which it is defined: for k0 the fraction that grew, for ks the fraction
+    that saturated). Each run is also fitted on its own: `runs` holds these
+    StageFits and `frac_grew` the fraction of runs with `grew=True`, with the
+    binomial standard error `frac_grew_se` = sqrt(p (1 - p) / n_runs).
+
+    Keys: fit, k0, k0_se, k0_ci68, k0_defined_frac, log10_k0, ..., z, ...,
+    ks, ..., frac_grew, frac_grew_se, runs, n_runs, n_boot, seed.
+    """
+    ka = np.asarray(k, dtype=np.float64).ravel()
+    vr = np.asarray(V_runs, dtype=np.float64)
+    if vr.ndim == 1:
+        vr = vr[None, :]
+    if vr.ndim != 2 or vr.shape[1] != ka.size:
+        raise ValueError(f"V_runs must have shape (n_runs, {ka.size}), got {vr.shape}")
+    n_runs = vr.shape[0]
+    if n_runs < 1:
+        raise ValueError("need at least one run")
+    if n_boot < 0:
+        raise ValueError("n_boot must be >= 0")
+    use = ka >= 1.0
+    if not (np.all(np.isfinite(vr[:, use])) and np.all(vr[:, use] > 0.0)):
+        raise ValueError("V must be finite and > 0 at every fitted shake (k >= 1)")
+    opts = dict(min_rise=min_rise, min_plateau=min_plateau, min_growth_points=min_growth_points)
+
+    logv = np.full(vr.shape, np.nan)
+    logv[:, use] = np.log(vr[:, use])
+    kf = ka[use]
+
+    def fit_mean(rows: np.ndarray) -> StageFit:
+        return fit_stages(kf, np.exp(logv[rows][:, use].mean(axis=0)), **opts)
+
+    main = fit_mean(np.arange(n_runs))
+    runs = tuple(fit_stages(kf, vr[r, use], **opts) for r in range(n_runs))
+    rng = np.random.default_rng(seed)
+    boots = [fit_mean(rng.integers(0, n_runs, n_runs)) for _ in range(n_boot)]
+
+    def val(f: StageFit, name: str) -> float | None:
+        if name == "log10_k0":
+            return None if f.k0 is None else math.log10(f.k0)
+        return getattr(f, name)
+
+    out: dict[str, Any] = {"fit": main}
+    for name in ("k0", "log10_k0", "z", "ks"):
+        v = val(main, name)
+        out[name] = math.nan if v is None else float(v)
+        s = _boot_summary([val(b, name) for b in boots], n_boot)
+        out[f"{name}_se"] = s["se"]
+        out[f"{name}_ci68"] = s["ci68"]
+        out[f"{name}_defined_frac"] = s["defined_frac"]
+    p = sum(f.grew for f in runs) / n_runs
+    out.update(
+        frac_grew=p,
+        frac_grew_se=math.sqrt(p * (1.0 - p) / n_runs),
+        runs=runs,
+        n_runs=n_runs,
+        n_boot=n_boot,
+        seed=seed,
+    )
+    return out
