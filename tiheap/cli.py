@@ -13,7 +13,7 @@ from pathlib import Path
 from .errors import UserError
 from .params import DOCS, Params, load_config, xi_from_grain_diameter
 
-SUBCOMMANDS = ("run",)
+SUBCOMMANDS = ("run", "resume")
 
 # CLI flag -> parameter name (flags use dashes, TOML keys underscores).
 _PARAM_FLAGS = ["L", "gamma", "nbar", "delta", "shakes", "seed", "xi", "nu", "eta", "cutoff",
@@ -71,8 +71,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a PNG frame every F shakes (default: about 50 frames)")
     g.add_argument("--movie", choices=["gif", "mp4", "none"], default=None,
                    help="movie format (default: gif)")
+    g.add_argument("--checkpoint-every", type=_number(int), default=None, metavar="N",
+                   help="write a crash-safe checkpoint every N shakes (default: none)")
     g.add_argument("--quiet", action="store_true", default=None,
                    help="no progress bar and no summary")
+    g.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                   help="continue the run in DIR from its checkpoint (same as `resume DIR`)")
+
+    res = sub.add_parser("resume", help="continue a checkpointed run",
+                         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                         description="Continue the run in DIR from its current checkpoint; "
+                         "outputs written after the checkpoint are cut back first, so the "
+                         "result is bit-identical to an uninterrupted run.")
+    res.add_argument("dir", type=Path, help="the run's output directory")
+    res.add_argument("--shakes", type=_number(int), default=None,
+                     help="run to this many shakes in all (default: the run's own)")
+    res.add_argument("--checkpoint", type=Path, default=None,
+                     help="resume from this checkpoint file instead of the current one")
+    res.add_argument("--arch", default=None, choices=["cpu", "cuda", "vulkan", "metal", "gpu"],
+                     help="Taichi backend (default: the one the run used)")
+    res.add_argument("--threads", type=_number(int), default=None, help="CPU threads")
+    res.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     return ap
 
 
@@ -90,7 +109,7 @@ def _params_and_options(args: argparse.Namespace):
         if args.xi is not None:
             raise UserError("give either --xi or --grain-diameter, not both")
         model["xi"] = xi_from_grain_diameter(args.grain_diameter)
-    for key in ("arch", "threads", "out", "frame_every", "movie", "quiet"):
+    for key in ("arch", "threads", "out", "frame_every", "movie", "quiet", "checkpoint_every"):
         v = getattr(args, key)
         if v is not None:
             run[key] = v
@@ -102,12 +121,20 @@ def _params_and_options(args: argparse.Namespace):
         frame_every=run.get("frame_every"),
         movie=str(run.get("movie", "gif")),
         quiet=bool(run.get("quiet", False)),
+        checkpoint_every=run.get("checkpoint_every"),
     )
-    if opts.frame_every is not None and (isinstance(opts.frame_every, bool)
-                                         or not isinstance(opts.frame_every, int)
-                                         or opts.frame_every < 1):
-        raise UserError(f"frame_every must be a positive integer, got {opts.frame_every!r}")
+    for name in ("frame_every", "checkpoint_every"):
+        v = getattr(opts, name)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+            raise UserError(f"{name} must be a positive integer, got {v!r}")
     return params, opts
+
+
+def _previous_run_options(directory: Path) -> dict:
+    try:
+        return load_config(Path(directory) / "params.toml")[1]
+    except UserError:
+        return {}  # resume_job reports the missing or broken run directory
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -115,17 +142,35 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or (argv[0] not in SUBCOMMANDS and argv[0] not in ("-h", "--help")):
         argv = ["run", *argv]
     args = build_parser().parse_args(argv)
+    from .job import GuardTripped
+
     try:
-        if args.command == "run":
+        if args.command == "run" and args.resume is None:
             from .job import run_job
 
             params, opts = _params_and_options(args)
             result = run_job(params, opts)
-            if not opts.quiet:
-                print(result.summary())
-            return 0
+        else:
+            from .job import RunOptions, resume_job
+
+            directory = args.dir if args.command == "resume" else args.resume
+            prev = _previous_run_options(directory)
+            opts = RunOptions(arch=args.arch or prev.get("arch_used", "cpu"),
+                              threads=args.threads, quiet=bool(args.quiet))
+            result = resume_job(directory, opts, shakes=args.shakes,
+                                checkpoint=getattr(args, "checkpoint", None))
+        if not opts.quiet:
+            print(result.summary())
+        return 0
     except UserError as e:
         print(f"tiheap: error: {e}", file=sys.stderr)
+        return 2
+    except GuardTripped as e:
+        print(f"tiheap: stopped: {e}", file=sys.stderr)
+        return 3
+    except OSError as e:  # a full disk, a vanished directory: the machine's, not a bug
+        where = f" ({e.filename})" if e.filename else ""
+        print(f"tiheap: error: cannot write outputs{where}: {e.strerror or e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("tiheap: interrupted; outputs written so far are kept", file=sys.stderr)

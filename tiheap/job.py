@@ -8,11 +8,13 @@ only parses arguments and calls `run_job`.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import backend
+from .errors import UserError
 from .output import rundir
 from .params import Params
 
@@ -24,6 +26,7 @@ class RunOptions:
     out: Path | None = None
     frame_every: int | None = None  # None: about 50 frames over the run
     movie: str = "gif"
+    checkpoint_every: int | None = None
     quiet: bool = False
     progress: bool | None = None  # None: only on a terminal
 
@@ -75,40 +78,122 @@ def auto_frame_every(shakes: int) -> int:
 
 def run_job(params: Params, opts: RunOptions) -> RunResult:
     """Validate the environment, run, write every output; raises UserError early."""
-    from .output.writers import FinalStateWriter, FrameWriter, SeriesWriter
-    from .progress import ProgressBar
-
-    if opts.movie not in ("gif", "mp4", "none"):
-        from .errors import UserError
-
-        raise UserError(f"movie must be gif, mp4 or none, got {opts.movie!r}")
+    _check_movie(opts.movie)
     out = Path(opts.out) if opts.out is not None else rundir.default_run_dir(params)
     rundir.check_writable(out)
-    arch = backend.init(opts.arch, opts.threads)
-    if not opts.quiet:
-        print(f"tiheap: running on {arch.describe()}", flush=True)
+    arch = _start_arch(opts)
     from .simulation import Simulation
 
     t0 = time.perf_counter()
     sim = Simulation(params)
     rundir.create(out)
     every = opts.frame_every or auto_frame_every(params.shakes)
+    rundir.write_params(out, params, {
+        "arch": opts.arch, "arch_used": arch.name, "threads_used": arch.threads or 0,
+        "frame_every": every, "movie": opts.movie,
+        "checkpoint_every": opts.checkpoint_every or 0})
+    return _drive(sim, out, opts, arch, every, t0, resume_at=None)
+
+
+def resume_job(out: Path, opts: RunOptions, shakes: int | None = None,
+               checkpoint: Path | None = None) -> RunResult:
+    """Continue the run in `out` from its current (or a given) checkpoint.
+
+    The series, timing and snapshots written after that checkpoint are cut
+    back first; the continued run is bit-identical to one never interrupted
+    (same arch; any CPU thread count).
+    """
+    from .output import checkpoint as ckpt
+    from .output.writers import read_series
+    from .params import load_config
+    from .simulation import record_from_strings
+
+    out = Path(out)
+    if not (out / "params.toml").is_file():
+        raise UserError(f"{out} is not a tiheap run directory (no params.toml)")
+    model, run = load_config(out / "params.toml")
+    params = Params.from_dict(model)
+    ck = ckpt.load(checkpoint) if checkpoint else ckpt.load_current(out / "checkpoints")
+    if ck.params.replace(shakes=params.shakes) != params:  # K only says where to stop
+        diff = [k for k, v in params.to_dict().items()
+                if ck.params.to_dict()[k] != v and k != "shakes"]
+        raise ckpt.CheckpointError(f"checkpoint {ck.path} is from another run "
+                                   f"(parameters differ: {', '.join(diff)})")
+    if shakes is not None:
+        if shakes < ck.k:
+            raise UserError(f"--shakes {shakes} is before the checkpoint at shake {ck.k}")
+        params = params.replace(shakes=shakes)
+    rows = [r for r in read_series(out / "series.csv") if int(r["k"]) <= ck.k]
+    if [int(r["k"]) for r in rows] != list(range(ck.k + 1)):
+        raise ckpt.CheckpointError(f"series.csv in {out} lacks rows up to the checkpoint "
+                                   f"at shake {ck.k}")
+    opts.movie = str(run.get("movie", opts.movie))
+    opts.checkpoint_every = opts.checkpoint_every or int(run.get("checkpoint_every", 0)) or None
+    every = int(run.get("frame_every") or auto_frame_every(params.shakes))
+    if ck.arch != (opts.arch if opts.arch != "gpu" else ck.arch):
+        print(f"tiheap: warning: checkpoint written on {ck.arch}, resuming on {opts.arch}: "
+              f"the continuation is statistically, not bitwise, the same", file=sys.stderr)
+    arch = _start_arch(opts)
+    from .simulation import Simulation
+
+    t0 = time.perf_counter()
+    sim = Simulation(params)
+    sim.restore(ck.nq, ck.k, [record_from_strings(r) for r in rows])
+    rundir.write_params(out, params, {
+        "arch": opts.arch, "arch_used": arch.name, "threads_used": arch.threads or 0,
+        "frame_every": every, "movie": opts.movie,
+        "checkpoint_every": opts.checkpoint_every or 0, "resumed_from": ck.k})
+    return _drive(sim, out, opts, arch, every, t0, resume_at=ck.k)
+
+
+def _check_movie(movie: str) -> None:
+    if movie not in ("gif", "mp4", "none"):
+        raise UserError(f"movie must be gif, mp4 or none, got {movie!r}")
+
+
+def _start_arch(opts: RunOptions) -> backend.Architecture:
+    arch = backend.init(opts.arch, opts.threads)
+    if not opts.quiet:
+        print(f"tiheap: running on {arch.describe()}", flush=True)
+    return arch
+
+
+def _drive(sim, out: Path, opts: RunOptions, arch, every: int, t0: float,
+           resume_at: int | None) -> RunResult:
+    """Attach the writers, run to the end, turn a tripped guard into a message."""
+    from .errors import SimulationGuardError
+    from .output import checkpoint as ckpt
+    from .output.writers import FinalStateWriter, FrameWriter, SeriesWriter
+    from .progress import ProgressBar
+
+    params = sim.params
     outputs = {
-        "parameters": rundir.write_params(out, params, {
-            "arch": opts.arch, "arch_used": arch.name, "threads_used": arch.threads or 0,
-            "frame_every": every, "movie": opts.movie}),
+        "parameters": out / "params.toml",
         "series": out / "series.csv",
         "frames": out / "frames",
         "movie": out / f"movie.{opts.movie}" if opts.movie != "none" else None,
         "final state": out / "final.npz",
     }
-    sim.add_callback(SeriesWriter(outputs["series"]))
-    sim.add_callback(FrameWriter(outputs["frames"], every, opts.movie, outputs["movie"]))
+    sim.add_callback(SeriesWriter(outputs["series"], out / "timing.csv", resume_at=resume_at))
+    sim.add_callback(FrameWriter(out / "snapshots", outputs["frames"], every, opts.movie,
+                                 outputs["movie"], resume_at=resume_at))
+    if opts.checkpoint_every:
+        outputs["checkpoints"] = out / "checkpoints"
+        sim.add_callback(ckpt.Checkpointer(out / "checkpoints", opts.checkpoint_every,
+                                           arch.name))
     sim.add_callback(FinalStateWriter(outputs["final state"]))
-    show = (not opts.quiet) and (opts.progress if opts.progress is not None else None)
-    sim.add_callback(ProgressBar(params.shakes, enabled=False if opts.quiet else show))
-    records = sim.run()
+    sim.add_callback(ProgressBar(params.shakes, enabled=False if opts.quiet else opts.progress))
+    try:
+        records = sim.run()
+    except SimulationGuardError as e:
+        saved = ckpt.write_last_good(out / "checkpoints", sim, arch.name)
+        raise GuardTripped(f"{e}; the last good state (after shake "
+                           f"{sim.last_good_state()[0]}) is saved in {saved}") from None
     wall = time.perf_counter() - t0
     return RunResult(out=out, params=params, arch=arch.describe(), records=records,
                      wall_s=wall, shake_wall_s=sum(r.wall_s for r in records[1:]),
                      outputs=outputs)
+
+
+class GuardTripped(Exception):
+    """The run stopped because the state became unphysical (exit code 3)."""

@@ -226,9 +226,10 @@ def _validate(p: Params) -> None:
 # ---- config files ---------------------------------------------------------
 
 #: Run options a config file may set in a [run] table (or at top level).
-RUN_OPTIONS = ("arch", "threads", "out", "frame_every", "movie", "quiet")
+RUN_OPTIONS = ("arch", "threads", "out", "frame_every", "movie", "quiet", "checkpoint_every")
 #: Provenance keys that tiheap writes into params.toml; ignored on load.
-PROVENANCE = ("tiheap_version", "git_revision", "arch_used", "threads_used", "created")
+PROVENANCE = ("tiheap_version", "git_revision", "arch_used", "threads_used", "created",
+              "resumed_from")
 
 
 def load_config(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:

@@ -48,8 +48,16 @@ class ShakeRecord:
         return asdict(self)
 
 
-#: Column order of series.csv.
-SERIES_COLUMNS = tuple(ShakeRecord.__dataclass_fields__)
+#: Column order of series.csv. Wall time is not among them (it goes to
+#: timing.csv) so that series.csv is bit-identical between runs that must agree.
+SERIES_COLUMNS = tuple(c for c in ShakeRecord.__dataclass_fields__ if c != "wall_s")
+_INT_COLUMNS = {"k", "mass_drift", "flight_steps", "bounces", "hops", "sweeps"}
+
+
+def record_from_strings(row: dict[str, str], wall_s: float = 0.0) -> ShakeRecord:
+    """A ShakeRecord from a series.csv row (for resuming a run)."""
+    vals = {c: (int(row[c]) if c in _INT_COLUMNS else float(row[c])) for c in SERIES_COLUMNS}
+    return ShakeRecord(**vals, wall_s=wall_s)
 
 
 class Callback:
@@ -91,8 +99,10 @@ class Simulation:
         self.callbacks: list[Callback] = list(callbacks)
         self.k = 0
         self.records: list[ShakeRecord] = []
+        self.error: BaseException | None = None
         self._init_layer()
         self.mass0 = self._mass_quanta()
+        self._good_k = 0
         self.records.append(self._observe(0, None, wall=0.0))
 
     # ---- public API ---------------------------------------------------
@@ -121,9 +131,32 @@ class Simulation:
     def density(self) -> np.ndarray:
         return self.state.n_numpy()
 
+    def restore(self, nq: np.ndarray, k: int, records: list[ShakeRecord]) -> None:
+        """Continue from a saved state: density quanta after shake k, and the
+        records of shakes 0..k. The random stream needs nothing else: every
+        draw is a hash of (seed, shake, site, bounce, packet)."""
+        if len(records) != k + 1 or [r.k for r in records] != list(range(k + 1)):
+            raise ValueError(f"restore needs the records of shakes 0..{k}")
+        from .kernels import observe
+
+        self.state.set_nq(nq)
+        observe.init_rest(self.state)
+        self.k = k
+        self.records = list(records)
+        self.mass0 = self._mass_quanta()
+        observe.save_previous(self.state)
+        self._good_k = k
+        if self.mass0 != round(records[0].mass * QUANTA_PER_GRAIN):
+            raise ValueError("restored density does not have the mass of the run's initial layer")
+
+    def last_good_state(self) -> tuple[int, np.ndarray]:
+        """(k, density quanta) after the last shake that passed every guard."""
+        return self._good_k, self.state.nq_prev.to_numpy()
+
     def run(self, shakes: int | None = None) -> list[ShakeRecord]:
         """Advance to shake `shakes` (default: params.shakes), calling callbacks."""
         last = self.params.shakes if shakes is None else shakes
+        self.error: BaseException | None = None
         for cb in self.callbacks:
             cb.start(self)
         try:
@@ -135,6 +168,9 @@ class Simulation:
                 for cb in self.callbacks:
                     if cb.due(rec.k, last):
                         cb(self, rec)
+        except BaseException as e:
+            self.error = e  # writers see it in finish() (e.g. no final.npz of a bad state)
+            raise
         finally:
             for cb in self.callbacks:
                 cb.finish(self)
@@ -142,11 +178,13 @@ class Simulation:
 
     def shake(self) -> ShakeRecord:
         """One whole shake: launch, flight and bounces until all settle, avalanche."""
-        from .kernels import avalanche, flight
+        from .kernels import avalanche, flight, observe
 
         p, s = self.params, self.state
         t0 = time.perf_counter()
         k = self.k + 1
+        observe.save_previous(s)
+        self._good_k = self.k
         seed = np.uint32(p.seed)
         flight.launch(s, seed, k, p.gamma, p.xi, p.n0sq, p.n1sq)
         step = 0
@@ -182,6 +220,7 @@ class Simulation:
 
         p = self.params
         observe.init_layer(self.state, np.uint32(p.seed), p.nbar, p.delta)
+        observe.save_previous(self.state)
 
     def _mass_quanta(self) -> int:
         from .kernels import observe
@@ -205,8 +244,17 @@ class Simulation:
         bad = int(s.row_bad.to_numpy().sum())
         nmax_q = int(s.row_nmax.to_numpy().max())
         if bad:
+            a = s.arrays()
+            mask = ~np.isfinite(a["h"]) | ~np.isfinite(a["u"]) | (a["n"] < 0)
+            i, j = (int(x) for x in np.argwhere(mask)[0])
             raise SimulationGuardError(
-                f"shake {k}: {bad} site(s) with NaN/inf height or velocity or negative density")
+                f"shake {k}: {bad} site(s) with NaN/inf height or velocity or negative "
+                f"density, first at site ({i}, {j}): n = {a['n'][i, j]:g}, "
+                f"h = {a['h'][i, j]:g}, u = {a['u'][i, j]:g}")
+        if nmax_q > 0.9 * (2**31 - 1):
+            raise SimulationGuardError(
+                f"shake {k}: a site holds {nmax_q / QUANTA_PER_GRAIN:.0f} grains, close to "
+                f"the fixed-point limit of {(2**31 - 1) / QUANTA_PER_GRAIN:.0f}")
         drift = mass_q - (self.mass0 if k else mass_q)
         if drift != 0:
             raise SimulationGuardError(

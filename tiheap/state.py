@@ -14,7 +14,7 @@ import taichi as ti
 from .params import QUANTA_PER_GRAIN
 
 #: Bytes of Taichi memory per lattice site (all fields below).
-BYTES_PER_SITE = 4 * 10 + 1
+BYTES_PER_SITE = 4 * 11 + 1
 
 
 class State:
@@ -38,6 +38,7 @@ class State:
         self.acc_u = ti.field(ti.f32, shape)
         self.acc_h = ti.field(ti.f32, shape)
         self.nq2 = ti.field(ti.i32, shape)
+        self.nq_prev = ti.field(ti.i32, shape)  # density after the last good shake
         # Per-row counters: each stays far below 2^31 even at L = 46340, and
         # summing rows on the host in int64 never overflows.
         self.row_bounces = ti.field(ti.i32, L)

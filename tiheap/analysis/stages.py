@@ -29,13 +29,21 @@ over all fitted points (every point weighted equally in log V):
 
 Saturation. The same fit is made without the saturated piece (xs = +inf,
 two pieces: c, z, x0). The three-piece model is chosen, `saturated=True`, when
-its Bayesian information criterion is lower,
+its Bayesian information criterion is lower by more than `bic_margin`
+(default 6, "strong evidence" on the Kass-Raftery scale),
 
     BIC = n ln(max(RSS, n 1e-20) / n) + p ln n,   p = 3 (two pieces), 4 (three),
+    saturated  <=>  BIC2 - BIC3 > bic_margin  <=>  n ln(RSS2 / RSS3) > ln n + bic_margin,
 
-i.e. when ln(RSS2 / RSS3) > ln(n) / n, *and* a plateau of at least
-`min_plateau` points exists (a series that stops within 3 shakes of K
-cannot be called saturated). Otherwise ks = None (no saturation within K).
+and a plateau of at least `min_plateau` points (k >= ks) exists, so a series
+that levels off within the last 2 shakes is not called saturated. Otherwise
+ks = None (no saturation within K). With independent 5% noise on a pure power
+law the margin of 6 gives < 1% false saturations for K = 50..400 (margin 0,
+plain BIC: 2-4%); a true plateau over the last 20% of the shakes is detected
+essentially always, one over the last 10% only sometimes at K = 50. The
+criterion assumes independent residuals; the fluctuations of one trajectory
+are correlated from shake to shake, which makes single-run saturation calls
+less reliable than those on an ensemble mean.
 
 Growth. The total rise of the chosen fit is logVs - logV0, where
 logV0 = c and logVs = f(xs) (saturated) or f(ln k_max), the fitted value at
@@ -270,6 +278,7 @@ def fit_stages(
     min_rise: float = DEFAULT_MIN_RISE,
     min_plateau: int = 3,
     min_growth_points: int = 3,
+    bic_margin: float = 6.0,
 ) -> StageFit:
     """Fit the flat / power-law / saturated stages of one series V(k).
 
@@ -278,6 +287,7 @@ def fit_stages(
     min_rise: a fitted rise of ln V below this is `grew=False` (default ln 1.5).
     min_plateau: fewest points at k >= ks for a saturated stage.
     min_growth_points: fewest points with k0 <= k <= ks.
+    bic_margin: the three-piece BIC must be lower by more than this.
 
     The exact definition is in the module docstring. Raises ValueError when
     fewer than `min_growth_points + 1` shakes with k >= 1 are given.
@@ -292,7 +302,7 @@ def fit_stages(
     two = _fit_piecewise(x, y, False, min_growth_points, min_plateau)
     three = _fit_piecewise(x, y, True, min_growth_points, min_plateau)
     assert two is not None  # n >= min_growth_points + 1 guarantees a two-piece candidate
-    saturated = three is not None and _bic(three.rss, n, 4) < _bic(two.rss, n, 3)
+    saturated = three is not None and _bic(two.rss, n, 3) - _bic(three.rss, n, 4) > bic_margin
     best = three if saturated else two
     assert best is not None
     x_end = best.xs if saturated else float(x[-1])
@@ -347,6 +357,7 @@ def ensemble_fit(
     min_rise: float = DEFAULT_MIN_RISE,
     min_plateau: int = 3,
     min_growth_points: int = 3,
+    bic_margin: float = 6.0,
 ) -> dict[str, Any]:
     """Stage fit of an ensemble of runs, with bootstrap errors over runs.
 
@@ -382,7 +393,12 @@ def ensemble_fit(
     use = ka >= 1.0
     if not (np.all(np.isfinite(vr[:, use])) and np.all(vr[:, use] > 0.0)):
         raise ValueError("V must be finite and > 0 at every fitted shake (k >= 1)")
-    opts = dict(min_rise=min_rise, min_plateau=min_plateau, min_growth_points=min_growth_points)
+    opts: dict[str, Any] = dict(
+        min_rise=min_rise,
+        min_plateau=min_plateau,
+        min_growth_points=min_growth_points,
+        bic_margin=bic_margin,
+    )
 
     logv = np.full(vr.shape, np.nan)
     logv[:, use] = np.log(vr[:, use])

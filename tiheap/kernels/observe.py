@@ -27,6 +27,17 @@ def init_layer(s: ti.template(), seed: ti.u32, nbar: ti.f32, delta: ti.f32):
 
 
 @ti.kernel
+def init_rest(s: ti.template()):
+    """Every site at rest on the plate (the state between shakes)."""
+    for i, j in s.nq:
+        s.h[i, j] = 0.0
+        s.u[i, j] = 0.0
+        s.flying[i, j] = ti.i8(0)
+        s.pending[i, j] = 0
+        s.nbounce[i, j] = 0
+
+
+@ti.kernel
 def row_sums(s: ti.template()):
     """Per row: mass in quanta (exact in f64), sum of n^2, max quanta, and
     the number of sites with a non-finite h or u or a negative density."""
@@ -50,3 +61,10 @@ def row_sums(s: ti.template()):
         s.row_n2[i] = n2
         s.row_nmax[i] = mx
         s.row_bad[i] = bad
+
+
+@ti.kernel
+def save_previous(s: ti.template()):
+    """Keep a device-side copy of the density: the last good state for guards."""
+    for i, j in s.nq:
+        s.nq_prev[i, j] = s.nq[i, j]

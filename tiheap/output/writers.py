@@ -15,7 +15,7 @@ import numpy as np
 
 from ..simulation import SERIES_COLUMNS, Callback, ShakeRecord, Simulation
 from .frames import render_frame, write_png
-from .movie import write_movie
+from .movie import MovieWriter
 
 #: Snapshots for frames are reduced to at most this many pixels a side on the
 #: device side of the copy, so frames of a big lattice cost little memory.
@@ -23,31 +23,67 @@ SNAPSHOT_SIDE = 512
 
 
 class SeriesWriter(Callback):
-    """series.csv: one row per shake k = 0..K, written and flushed at once."""
+    """series.csv (one row per shake k = 0..K, flushed at once) and timing.csv.
 
-    def __init__(self, path: Path) -> None:
+    With `resume_at=k`, rows after shake k (written after the checkpoint the
+    run resumes from) are cut off first, so nothing is duplicated or missing.
+    """
+
+    def __init__(self, path: Path, timing_path: Path | None = None,
+                 resume_at: int | None = None) -> None:
         self.path = Path(path)
-        self._file = None
-        self._writer = None
+        self.timing_path = Path(timing_path) if timing_path else None
+        self.resume_at = resume_at
+        self._files: list = []
+        self._series = None
+        self._timing = None
 
     def start(self, sim: Simulation) -> None:
-        if self._file is None:
-            self._file = self.path.open("w", newline="")
-            self._writer = csv.writer(self._file)
-            self._writer.writerow(SERIES_COLUMNS)
+        if self._series is not None:
+            return
+        self._series = self._open(self.path, SERIES_COLUMNS)
+        if self.timing_path is not None:
+            self._timing = self._open(self.timing_path, ("k", "wall_s"))
+
+    def _open(self, path: Path, header) -> csv.writer:
+        if self.resume_at is not None and path.exists():
+            lines = path.read_text().splitlines(keepends=True)
+            keep = [lines[0]] + [ln for ln in lines[1:]
+                                 if ln.strip() and int(ln.split(",", 1)[0]) <= self.resume_at]
+            path.write_text("".join(keep))
+            f = path.open("a", newline="")
+            w = csv.writer(f, lineterminator="\n")
+        else:
+            f = path.open("w", newline="")
+            w = csv.writer(f, lineterminator="\n")
+            w.writerow(header)
+        self._files.append(f)
+        return w
 
     def __call__(self, sim: Simulation, record: ShakeRecord) -> None:
-        self._writer.writerow([_fmt(record.as_dict()[c]) for c in SERIES_COLUMNS])
-        self._file.flush()
+        if self.resume_at is not None and record.k <= self.resume_at:
+            return  # already on disk
+        d = record.as_dict()
+        self._series.writerow([_fmt(d[c]) for c in SERIES_COLUMNS])
+        if self._timing is not None:
+            self._timing.writerow([record.k, f"{record.wall_s:.6f}"])
+        for f in self._files:
+            f.flush()
 
     def finish(self, sim: Simulation) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        for f in self._files:
+            f.close()
+        self._files = []
+        self._series = self._timing = None
 
 
 def _fmt(v) -> str:
     return repr(v) if isinstance(v, float) else str(v)
+
+
+def read_series(path: Path) -> list[dict[str, str]]:
+    with Path(path).open(newline="") as f:
+        return list(csv.DictReader(f))
 
 
 def downsample(n: np.ndarray, side: int = SNAPSHOT_SIDE) -> np.ndarray:
@@ -61,43 +97,73 @@ def downsample(n: np.ndarray, side: int = SNAPSHOT_SIDE) -> np.ndarray:
 
 
 class FrameWriter(Callback):
-    """PNG frames of n every `every` shakes, and a movie of them.
+    """Density snapshots every `every` shakes; PNG frames and a movie of them.
 
-    Snapshots are kept (reduced to <= 512^2) and rendered when the run ends,
-    with one colour scale for the whole run: 0 (dark, the granular gas) to the
-    largest density met (bright, the heaplets).
+    Each snapshot (reduced to <= 512^2) is saved at once as
+    snapshots/n_KKKKK.npy, so an interrupted run keeps them; frames are
+    rendered when the run ends, all with one colour scale: 0 (dark, the
+    granular gas) to the largest density met (bright, the heaplets).
     """
 
-    def __init__(self, directory: Path, every: int, movie: str = "gif",
-                 movie_path: Path | None = None, fps: float = 8.0) -> None:
-        self.directory = Path(directory)
+    def __init__(self, snapshot_dir: Path, frame_dir: Path, every: int, movie: str = "gif",
+                 movie_path: Path | None = None, fps: float = 8.0,
+                 resume_at: int | None = None) -> None:
+        self.snapshot_dir = Path(snapshot_dir)
+        self.frame_dir = Path(frame_dir)
         self.every = max(1, int(every))
         self.movie = movie
         self.movie_path = movie_path
         self.fps = fps
-        self.snapshots: list[tuple[int, np.ndarray]] = []
+        self.resume_at = resume_at
         self.written: list[Path] = []
 
+    def start(self, sim: Simulation) -> None:
+        self.snapshot_dir.mkdir(parents=True, exist_ok=True)
+        if self.resume_at is not None:  # drop what came after the checkpoint
+            for d, ext in ((self.snapshot_dir, "npy"), (self.frame_dir, "png")):
+                for f in d.glob(f"n_*.{ext}"):
+                    if _k_of(f) > self.resume_at:
+                        f.unlink()
+
     def __call__(self, sim: Simulation, record: ShakeRecord) -> None:
-        self.snapshots.append((record.k, downsample(sim.density())))
+        if self.resume_at is not None and record.k <= self.resume_at:
+            return
+        path = self.snapshot_dir / f"n_{record.k:05d}.npy"
+        tmp = path.with_name(path.stem + ".tmp.npy")
+        np.save(tmp, downsample(sim.density()))
+        tmp.replace(path)
 
     def finish(self, sim: Simulation) -> None:
-        if not self.snapshots:
-            return
-        self.directory.mkdir(parents=True, exist_ok=True)
-        vmax = max(float(a.max()) for _, a in self.snapshots)
-        vmax = _nice_ceiling(max(vmax, 1e-9))
-        gamma = sim.params.gamma
-        frames = []
-        for k, a in self.snapshots:
-            img = render_frame(a, 0.0, vmax, f"k = {k}   gamma = {gamma:.2f}   L = {sim.params.L}")
-            path = self.directory / f"n_{k:05d}.png"
-            write_png(path, img)
-            self.written.append(path)
-            frames.append(img)
-        if self.movie != "none" and self.movie_path is not None:
-            write_movie(frames, self.movie_path, self.movie, fps=self.fps)
-        self.snapshots = []
+        self.written = render_run(self.snapshot_dir, self.frame_dir, sim.params,
+                                  self.movie, self.movie_path, self.fps)
+
+
+def _k_of(path: Path) -> int:
+    return int(path.stem.split("_")[1])
+
+
+def render_run(snapshot_dir: Path, frame_dir: Path, params, movie: str = "gif",
+               movie_path: Path | None = None, fps: float = 8.0) -> list[Path]:
+    """Render every snapshot of a run to PNG (one colour scale) and a movie."""
+    snaps = sorted(Path(snapshot_dir).glob("n_*.npy"), key=_k_of)
+    if not snaps:
+        return []
+    arrays = [np.load(p) for p in snaps]
+    vmax = _nice_ceiling(max(max(float(a.max()) for a in arrays), 1e-9))
+    frame_dir = Path(frame_dir)
+    frame_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    fmt = movie if movie_path is not None else "none"
+    with MovieWriter(movie_path or frame_dir / "unused", fmt, fps=fps) as mw:
+        for p, a in zip(snaps, arrays, strict=True):
+            k = _k_of(p)
+            label = f"k = {k}   gamma = {params.gamma:.2f}   L = {params.L}"
+            img = render_frame(a, 0.0, vmax, label)
+            out = frame_dir / f"n_{k:05d}.png"
+            write_png(out, img)
+            written.append(out)
+            mw.append(img)
+    return written
 
 
 def _nice_ceiling(x: float) -> float:
@@ -117,6 +183,10 @@ class FinalStateWriter(Callback):
         self.every = 10**18  # only at the last shake (see Callback.due)
 
     def finish(self, sim: Simulation) -> None:
+        from ..errors import SimulationGuardError
+
+        if isinstance(sim.error, SimulationGuardError):
+            return  # the state is unphysical; the job saves the last good one instead
         a = sim.arrays()
         tmp = self.path.with_suffix(".tmp.npz")
         np.savez_compressed(tmp, n=a["n"], h=a["h"], u=a["u"], k=np.int64(sim.k),

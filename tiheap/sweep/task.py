@@ -1,0 +1,96 @@
+"""What a worker runs for one point of a sweep: simulate, then write its group.
+
+The task takes and returns plain data (Taichi fields do not pickle) and does
+everything that touches Taichi itself: it initialises the backend in the
+worker process on first use (later tasks in the same process reuse it, and
+reuse the lattice fields through `with Simulation(...)`, which saves the
+recompilation), runs, and writes its own group of the store, so nothing big
+travels back to the driver.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+
+class _Snapshots:
+    """Callback keeping the density (grains, float32) at the chosen shakes."""
+
+    every = 1
+
+    def __init__(self, ks: list[int]) -> None:
+        self.ks = set(int(k) for k in ks)
+        self.k: list[int] = []
+        self.frames: list[np.ndarray] = []
+
+    def start(self, sim: Any) -> None:
+        pass
+
+    def due(self, k: int, last: int) -> bool:
+        return k in self.ks
+
+    def __call__(self, sim: Any, record: Any) -> None:
+        if record.k in self.ks and record.k not in self.k:
+            self.k.append(record.k)
+            self.frames.append(sim.density().astype(np.float32))
+
+    def finish(self, sim: Any) -> None:
+        pass
+
+
+@functools.cache
+def _git_revision() -> str:
+    from ..output.rundir import git_revision
+
+    return git_revision() or "unknown"
+
+
+def run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
+            snapshot_ks: list[int], arch: str = "cpu", threads: int | None = 1,
+            coords: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Simulate one run of a sweep and write its group into the store.
+
+    Idempotent: a complete group of `run_id` already in the store is left
+    alone (status "exists"); a partial one is deleted first. Raises whatever
+    the simulation raises (a guard, a bad parameter); the driver reports it.
+    Returns a small summary dict.
+    """
+    t0 = time.perf_counter()
+    from .. import __version__, backend
+    from ..params import Params
+    from . import store
+
+    if store.run_status(store_path, run_id) == store.COMPLETE:
+        return {"run_id": run_id, "status": "exists", "wall_s": 0.0}
+    store.delete_partial(store_path, run_id)
+    params = Params.from_dict(dict(params_dict))
+    running = backend.init(arch, threads)
+    from ..simulation import SERIES_COLUMNS, Simulation
+
+    snaps = _Snapshots(snapshot_ks)
+    with Simulation(params, [snaps]) as sim:
+        records = sim.run()
+    series = {c: np.asarray([getattr(r, c) for r in records]) for c in SERIES_COLUMNS}
+    L = params.L
+    frames = np.stack(snaps.frames) if snaps.frames else np.zeros((0, L, L), np.float32)
+    wall = time.perf_counter() - t0
+    attrs = {
+        "params": params.to_dict(),
+        "coords": dict(coords or {}),
+        "tiheap_version": __version__,
+        "git_revision": _git_revision(),
+        "arch": running.name,
+        "threads": running.threads or 0,
+        "wall_s": wall,
+        "shake_wall_s": float(sum(r.wall_s for r in records[1:])),
+    }
+    status = store.write_run(store_path, run_id, store.RunData(
+        series=series, snapshots=frames, snapshot_k=np.asarray(snaps.k, np.int64), attrs=attrs))
+    return {"run_id": run_id, "status": status, "wall_s": time.perf_counter() - t0,
+            "arch": running.describe(), "shakes": records[-1].k, "V_final": records[-1].V,
+            "host": os.uname().nodename, "pid": os.getpid()}
