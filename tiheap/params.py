@@ -83,7 +83,7 @@ class Params:
     seed: int = 0
     # Numerical parameters (not in MODEL.md's table; see docs/model.md).
     dt: float = 0.02
-    avalanche_dt: float = 0.05
+    avalanche_dt: float = 0.1
     max_sweeps: int = 1_000_000
     max_flight_time: float = 1.0e4
 

@@ -100,6 +100,10 @@ class Simulation:
         self.k = 0
         self.records: list[ShakeRecord] = []
         self.error: BaseException | None = None
+        #: Seconds spent per phase (launch, flight, avalanche, observe) so far;
+        #: with `profile = True` the device is synchronised at phase boundaries.
+        self.phase_seconds: dict[str, float] = {}
+        self.profile = False
         self._init_layer()
         self.mass0 = self._mass_quanta()
         self._good_k = 0
@@ -187,6 +191,7 @@ class Simulation:
         self._good_k = self.k
         seed = np.uint32(p.seed)
         flight.launch(s, seed, k, p.gamma, p.xi, p.n0sq, p.n1sq)
+        t_launch = self._lap("launch", t0)
         step = 0
         max_steps = math.ceil(p.max_flight_time / p.dt)
         while s.flying_count[None] > 0:
@@ -197,6 +202,7 @@ class Simulation:
             flight.steps(s, STEPS_PER_LAUNCH, step, p.dt, p.nu, seed, k, p.xi, p.n0sq, p.n1sq)
             step += STEPS_PER_LAUNCH
         steps_taken = self._flight_steps(step)
+        t_flight = self._lap("flight", t_launch)
         avalanche.reset(s)
         stop2 = p.slope_stop**2
         edt = p.eta * p.avalanche_dt
@@ -209,10 +215,22 @@ class Simulation:
                 raise SimulationGuardError(
                     f"shake {k}: avalanche not converged after {s.sweeps[None]} sweeps "
                     f"(max_sweeps); steepest slopes remain above the cutoff")
+        t_aval = self._lap("avalanche", t_flight)
         self.k = k
         rec = self._observe(k, steps_taken, wall=time.perf_counter() - t0)
+        self._lap("observe", t_aval)
         self.records.append(rec)
         return rec
+
+    def _lap(self, phase: str, since: float) -> float:
+        """Add the time since `since` to `phase_seconds[phase]`; returns now."""
+        if self.profile:
+            import taichi as ti
+
+            ti.sync()  # GPU kernels are asynchronous: attribute time honestly
+        now = time.perf_counter()
+        self.phase_seconds[phase] = self.phase_seconds.get(phase, 0.0) + now - since
+        return now
 
     # ---- internals ----------------------------------------------------
     def _init_layer(self) -> None:

@@ -25,7 +25,11 @@ over all fitted points (every point weighted equally in log V):
    points, under the same constraints. k0 and ks are therefore real numbers,
    not integers. k0 is confined to [k_min, k_max] of the fitted points: k0 = 1
    means growth is already under way at the first shake (onset at or before
-   k = 1, which the data cannot resolve).
+   k = 1, which the data cannot resolve). The grid step is global (O(n^2)
+   pairs, about 1 s for K = 3000), the refinement local: RSS as a function of
+   a continuous breakpoint can have local minima at the data points, so when
+   the corner is rounded (e.g. an ensemble mean over runs with scattered k0)
+   estimates can jump by a fraction of a shake between nearby data sets.
 
 Saturation. The same fit is made without the saturated piece (xs = +inf,
 two pieces: c, z, x0). The three-piece model is chosen, `saturated=True`, when
@@ -75,6 +79,7 @@ DEFAULT_MIN_RISE = math.log(1.5)
 _RSS_FLOOR = 1e-20  # per point, in (ln V)^2: the BIC of a noise-free fit stays finite
 _REFINE_N = 33  # points per axis per zoom pass
 _REFINE_PASSES = 3
+_GRID_BLOCK = 1 << 20  # breakpoint pairs evaluated at once
 
 
 @dataclass(frozen=True)
@@ -198,20 +203,31 @@ def _fit_piecewise(
 ) -> _Piecewise | None:
     """Best continuous piecewise-linear fit (two or three pieces), or None if none fits."""
     n = x.size
+    ib = jb = -1
+    best_rss = math.inf
     if saturated:
-        ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-        keep = (jj - ii + 1 >= min_growth) & (n - jj >= min_plateau)
-        i, j = ii[keep], jj[keep]
+        # All pairs (i, j), in blocks of i to bound the memory (O(n^2) work).
+        block = max(1, _GRID_BLOCK // max(n, 1))
+        for start in range(0, n, block):
+            ii, jj = np.meshgrid(
+                np.arange(start, min(start + block, n)), np.arange(n), indexing="ij"
+            )
+            keep = (jj - ii + 1 >= min_growth) & (n - jj >= min_plateau)
+            i, j = ii[keep], jj[keep]
+            if i.size == 0:
+                continue
+            rss = _grid_rss(x, y, i, j)
+            m = int(np.argmin(rss))
+            if rss[m] < best_rss:
+                best_rss, ib, jb = float(rss[m]), int(i[m]), int(j[m])
     else:
         i = np.arange(0, n - min_growth + 1)
-        j = np.full(i.shape, n)
-    if i.size == 0:
+        if i.size:
+            rss = _grid_rss(x, y, i, np.full(i.shape, n))
+            m = int(np.argmin(rss))
+            best_rss, ib, jb = float(rss[m]), int(i[m]), n
+    if not math.isfinite(best_rss):
         return None
-    rss = _grid_rss(x, y, i, j)
-    best = int(np.argmin(rss))
-    if not np.isfinite(rss[best]):
-        return None
-    ib, jb = int(i[best]), int(j[best])
 
     # Refinement: continuous breakpoints between the neighbouring data points.
     lo0, hi0 = x[max(ib - 1, 0)], x[min(ib + 1, n - 1)]
@@ -258,10 +274,10 @@ def _prepare(k: ArrayLike, V: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     va = np.asarray(V, dtype=np.float64).ravel()
     if ka.shape != va.shape:
         raise ValueError(f"k and V differ in length: {ka.size} vs {va.size}")
-    use = ka >= 1.0
-    ka, va = ka[use], va[use]
     if not np.all(np.isfinite(ka)):
         raise ValueError("k must be finite")
+    use = ka >= 1.0
+    ka, va = ka[use], va[use]
     if not (np.all(np.isfinite(va)) and np.all(va > 0.0)):
         raise ValueError("V must be finite and > 0 at every fitted shake (k >= 1)")
     order = np.argsort(ka, kind="stable")
@@ -374,10 +390,22 @@ def ensemble_fit(
     in which it is defined: for k0 the fraction that grew, for ks the fraction
     that saturated). Each run is also fitted on its own: `runs` holds these
     StageFits and `frac_grew` the fraction of runs with `grew=True`, with the
-    binomial standard error `frac_grew_se` = sqrt(p (1 - p) / n_runs).
+    binomial standard error `frac_grew_se` = sqrt(p (1 - p) / n_runs);
+    `runs_<name>_mean` and `runs_<name>_sem` are the mean of the per-run
+    values over the runs where defined and its standard error
+    (std(ddof=1) / sqrt(count); NaN with fewer than 2).
 
-    Keys: fit, k0, k0_se, k0_ci68, k0_defined_frac, log10_k0, ..., z, ...,
-    ks, ..., frac_grew, frac_grew_se, runs, n_runs, n_boot, seed.
+    The two estimates answer different questions. The fit of the mean curve
+    is "the onset of the typical (geometric-mean) V(k)"; when k0 scatters from
+    run to run the mean curve has a rounded corner, the piecewise model is then
+    only approximate, and the bootstrap distribution of k0 can have several
+    modes a fraction of a shake apart (local minima of RSS at the data
+    points), so its errors stop shrinking at the level of that misfit. The
+    per-run mean is "the average onset of one run".
+
+    Keys: fit, k0, k0_se, k0_ci68, k0_defined_frac, runs_k0_mean, runs_k0_sem,
+    the same for log10_k0, z and ks, then frac_grew, frac_grew_se, runs,
+    n_runs, n_boot, seed.
     """
     ka = np.asarray(k, dtype=np.float64).ravel()
     vr = np.asarray(V_runs, dtype=np.float64)
@@ -425,6 +453,11 @@ def ensemble_fit(
         out[f"{name}_se"] = s["se"]
         out[f"{name}_ci68"] = s["ci68"]
         out[f"{name}_defined_frac"] = s["defined_frac"]
+        per_run = np.array([np.nan if (v := val(f, name)) is None else v for f in runs])
+        per_run = per_run[np.isfinite(per_run)]
+        m = per_run.size
+        out[f"runs_{name}_mean"] = float(per_run.mean()) if m else math.nan
+        out[f"runs_{name}_sem"] = float(per_run.std(ddof=1) / math.sqrt(m)) if m >= 2 else math.nan
     p = sum(f.grew for f in runs) / n_runs
     out.update(
         frac_grew=p,

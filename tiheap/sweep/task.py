@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 import time
 from typing import Any
 
@@ -43,6 +44,11 @@ class _Snapshots:
         pass
 
 
+#: Taichi is not thread-safe: a worker with several threads must not run two
+#: simulations at once in one process, so tasks are serialised here.
+_TAICHI_LOCK = threading.Lock()
+
+
 @functools.cache
 def _git_revision() -> str:
     from ..output.rundir import git_revision
@@ -60,6 +66,13 @@ def run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
     the simulation raises (a guard, a bad parameter); the driver reports it.
     Returns a small summary dict.
     """
+    with _TAICHI_LOCK:
+        return _run_one(params_dict, run_id, store_path, snapshot_ks, arch, threads, coords)
+
+
+def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
+             snapshot_ks: list[int], arch: str, threads: int | None,
+             coords: dict[str, Any] | None) -> dict[str, Any]:
     t0 = time.perf_counter()
     from .. import __version__, backend
     from ..params import Params

@@ -1,0 +1,202 @@
+"""Open sweep results (or one run's directory) as an xarray Dataset.
+
+`open_sweep` is what analysis code calls: a sweep store becomes one Dataset
+indexed by the sweep axes and the shake k, with NaN wherever a run is missing
+or incomplete, so a half-finished sweep can be looked at while it runs. A
+single run's output directory (series.csv + params.toml, as `tiheap run`
+writes it) opens the same way with dims (k,), so one analysis serves both.
+
+Importing this module, and opening, never imports Taichi or
+tiheap.simulation (analysis machines need not have Taichi working).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from ..errors import UserError
+from ..params import Params, names
+from . import store as _store
+
+#: Series columns that hold integers (written as such in series.csv).
+_INT_COLUMNS = {"k", "mass_drift", "flight_steps", "bounces", "hops", "sweeps"}
+
+
+def open_sweep(path: str | Path) -> xr.Dataset:
+    """A sweep store, or one run's output directory, as an xarray Dataset.
+
+    Sweep: dims are the axes (``gamma``, ``nbar``, ``seed``, ... with sorted
+    coordinates) and ``k``; every series column is a float64 variable over
+    (axes..., k), NaN where a run is missing, incomplete or shorter; ``complete``
+    and ``run_id`` are over (axes...); ``snapshots`` (lazy, dask) is over
+    (axes..., snap, x, y) with ``snapshot_k``. ``attrs`` hold the base
+    parameters, ``sweep_axes`` and the spec (JSON). Run directory: dims (k,),
+    attrs are its parameters and provenance.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise UserError(f"{path} does not exist")
+    if (path / "series.csv").is_file():
+        return open_run_dir(path)
+    if (path / "zarr.json").is_file():
+        return _open_store(path)
+    raise UserError(f"{path} is neither a sweep store (zarr.json) nor a run directory "
+                    f"(series.csv + params.toml)")
+
+
+# ---- a single run's directory -------------------------------------------------
+
+
+def open_run_dir(path: str | Path) -> xr.Dataset:
+    """series.csv + params.toml of one run as a Dataset with dims (k,)."""
+    path = Path(path)
+    with (path / "series.csv").open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        raise UserError(f"{path / 'series.csv'} is empty")
+    header, body = rows[0], rows[1:]
+    # An interrupted run may end in a row cut short: keep whole rows only.
+    body = [r for r in body if len(r) == len(header) and all(r)]
+    cols: dict[str, np.ndarray] = {}
+    for i, name in enumerate(header):
+        values = [r[i] for r in body]
+        if name in _INT_COLUMNS:
+            cols[name] = np.array([int(v) for v in values], dtype=np.int64)
+        else:
+            cols[name] = np.array([float(v) for v in values], dtype=np.float64)
+    if "k" not in cols:
+        raise UserError(f"{path / 'series.csv'} has no k column")
+    attrs: dict[str, Any] = {"source": str(path)}
+    toml_path = path / "params.toml"
+    if toml_path.is_file():
+        try:
+            data = tomllib.loads(toml_path.read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+            raise UserError(f"{toml_path} is not valid TOML: {e}") from None
+        model = {k: v for k, v in data.items() if k in names()}
+        attrs.update(Params.from_dict(model).to_dict())
+        for key, value in data.get("run", {}).items():
+            if isinstance(value, bool | int | float | str):
+                attrs[key] = value
+    k = cols.pop("k")
+    return xr.Dataset({name: ("k", v) for name, v in cols.items()}, coords={"k": k},
+                      attrs=attrs)
+
+
+# ---- a sweep store ------------------------------------------------------------
+
+
+def _sort_key(v: Any) -> tuple:
+    return (0, v) if isinstance(v, int | float) and not isinstance(v, bool) else (1, str(v))
+
+
+def _open_store(path: Path) -> xr.Dataset:
+    import zarr
+
+    meta = _store.read_sweep_attrs(path)
+    axes = {name: sorted(vals, key=_sort_key) for name, vals in meta["axes"].items()}
+    dims = list(axes)
+    shape = tuple(len(v) for v in axes.values())
+    index = {name: {v: i for i, v in enumerate(vals)} for name, vals in axes.items()}
+
+    run_ids = np.full(shape, "", dtype=object)
+    complete = np.zeros(shape, dtype=bool)
+    run_wall = np.full(shape, math.nan)
+    loaded: dict[tuple, dict] = {}
+    for rid, coords in meta["runs"].items():
+        try:
+            cell = tuple(index[d][coords[d]] for d in dims)
+        except KeyError:
+            continue  # a run of coordinates the axes no longer list
+        run_ids[cell] = rid
+        if _store.run_status(path, rid) != _store.COMPLETE:
+            continue
+        g = zarr.open_group(str(path / rid), mode="r", zarr_format=3)
+        attrs = dict(g.attrs)
+        series = {c: g[c][:] for c in attrs["series_columns"]}
+        loaded[cell] = {"series": series, "snapshots": g["snapshots"],
+                        "snapshot_k": g["snapshot_k"][:]}
+        complete[cell] = True
+        run_wall[cell] = float(attrs.get("wall_s", math.nan))
+
+    columns: list[str] = []
+    for run in loaded.values():
+        columns += [c for c in run["series"] if c not in columns]
+    nk = max((len(next(iter(r["series"].values()))) for r in loaded.values()), default=0)
+    data_vars: dict[str, Any] = {}
+    for c in columns:
+        if c == "k":
+            continue
+        arr = np.full(shape + (nk,), math.nan)
+        for cell, run in loaded.items():
+            v = run["series"].get(c)
+            if v is not None:
+                arr[cell + (slice(0, len(v)),)] = v
+        data_vars[c] = (dims + ["k"], arr)
+    data_vars["complete"] = (dims, complete)
+    data_vars["run_id"] = (dims, run_ids.astype(str))
+    data_vars["run_wall_s"] = (dims, run_wall)
+    coords: dict[str, Any] = {d: np.asarray(v) for d, v in axes.items()}
+    coords["k"] = np.arange(nk)
+    snap_vars, snap_coords = _snapshot_vars(loaded, shape, dims)
+    data_vars.update(snap_vars)
+    coords.update(snap_coords)
+
+    attrs: dict[str, Any] = dict(meta["base_params"])
+    attrs["sweep_axes"] = dims
+    attrs["spec"] = json.dumps(meta["spec"])
+    attrs["store"] = str(path)
+    return xr.Dataset(data_vars, coords=coords, attrs=attrs)
+
+
+def _snapshot_vars(loaded: dict[tuple, dict], shape: tuple,
+                   dims: list[str]) -> tuple[dict, dict]:
+    """Lazy (dask) snapshots over (axes..., snap, x, y), NaN where missing.
+
+    Lazy because they can be large (n_snap L^2 floats per run) and analysis
+    usually needs a few of them. ``snapshot_k`` is a coordinate over snap
+    when every run kept the same shakes, else a variable over (axes..., snap).
+    """
+    import dask.array as da
+
+    with_snaps = {c: r for c, r in loaded.items() if r["snapshots"].shape[0] > 0}
+    if not with_snaps:
+        return {}, {}
+    sides = {r["snapshots"].shape[1:] for r in with_snaps.values()}
+    if len(sides) != 1:
+        return {}, {}  # L is an axis: snapshots of different sizes do not stack
+    side = sides.pop()
+    n_snap = max(r["snapshots"].shape[0] for r in with_snaps.values())
+    chunks = (1, *side)
+    blocks = []
+    ks = np.full(shape + (n_snap,), -1, dtype=np.int64)
+    for cell in np.ndindex(*shape):
+        run = with_snaps.get(cell)
+        if run is None:
+            blocks.append(da.full((n_snap, *side), np.nan, dtype=np.float32, chunks=chunks))
+            continue
+        a = da.from_zarr(run["snapshots"])
+        if a.shape[0] < n_snap:
+            pad = da.full((n_snap - a.shape[0], *side), np.nan, dtype=np.float32,
+                          chunks=chunks)
+            a = da.concatenate([a, pad])
+        blocks.append(a)
+        ks[cell + (slice(0, len(run["snapshot_k"])),)] = run["snapshot_k"]
+    stacked = da.stack(blocks).reshape(shape + (n_snap, *side))
+    out = {"snapshots": (dims + ["snap", "x", "y"], stacked)}
+    mask = np.zeros(shape, dtype=bool)
+    for c in with_snaps:
+        mask[c] = True
+    filled = ks[mask]
+    if (filled == filled[0]).all():
+        return out, {"snapshot_k": ("snap", filled[0])}  # one schedule for every run
+    out["snapshot_k"] = (dims + ["snap"], ks)  # -1 where a run has fewer
+    return out, {}
