@@ -13,7 +13,7 @@ from pathlib import Path
 from .errors import UserError
 from .params import DOCS, Params, load_config, xi_from_grain_diameter
 
-SUBCOMMANDS = ("run", "resume")
+SUBCOMMANDS = ("run", "resume", "bench")
 
 # CLI flag -> parameter name (flags use dashes, TOML keys underscores).
 _PARAM_FLAGS = ["L", "gamma", "nbar", "delta", "shakes", "seed", "xi", "nu", "eta", "cutoff",
@@ -92,6 +92,22 @@ def build_parser() -> argparse.ArgumentParser:
                      help="Taichi backend (default: the one the run used)")
     res.add_argument("--threads", type=_number(int), default=None, help="CPU threads")
     res.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+
+    b = sub.add_parser("bench", help="benchmark the kernels on a fixed workload",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                       description="Time the first K shakes of the default parameters with "
+                       "gamma = 10, seed 0, per lattice size; print shakes/s, site-steps/s, "
+                       "sweeps/s, the time split, effective GB/s against a NumPy copy, and "
+                       "the speed-up over the NumPy reference.")
+    b.add_argument("--L", type=_number(int), nargs="+", default=[128, 256, 512],
+                   help="lattice sides")
+    b.add_argument("--shakes", type=_number(int), default=5, help="shakes K per repeat")
+    b.add_argument("--repeats", type=_number(int), default=3, help="repeats (median)")
+    b.add_argument("--arch", default="cpu", choices=["cpu", "cuda", "vulkan", "metal", "gpu"])
+    b.add_argument("--threads", type=_number(int), default=None, help="CPU threads")
+    b.add_argument("--reference-L", type=_number(int), default=32,
+                   help="L of the comparison with the NumPy reference (0: skip)")
+    b.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     return ap
 
 
@@ -145,6 +161,14 @@ def main(argv: list[str] | None = None) -> int:
     from .job import GuardTripped
 
     try:
+        if args.command == "bench":
+            from .bench import run_bench
+
+            if min(args.L) < 4 or args.shakes < 1 or args.repeats < 1:
+                raise UserError("bench needs L >= 4, --shakes >= 1 and --repeats >= 1")
+            run_bench(args.L, args.shakes, args.repeats, args.arch, args.threads,
+                      args.reference_L or None, args.json)
+            return 0
         if args.command == "run" and args.resume is None:
             from .job import run_job
 

@@ -1,0 +1,189 @@
+"""Benchmarks: `python -m tiheap bench`. Numbers, never timed unit tests.
+
+Workload (fixed, documented): the default parameters with gamma = 10, seed 0,
+the first K shakes from the same initial layer, on lattices of side L. Each
+repeat starts again from that layer, so every repeat does the same work;
+medians over repeats are reported. Kernel compilation is done once before
+timing (it is reported separately).
+
+Effective bandwidth counts the bytes each pass streams once per site
+(stencil neighbours are assumed to come from cache):
+
+* flight, per site and RK4 step: stage 1 reads u, flying and writes ua,
+  acc_u, acc_h (17 B); stages 2 and 3 read ua|ub, u, acc_u, acc_h, flying
+  and write ub|ua, acc_u, acc_h (29 B each); stage 4 reads ua, u, h, acc_u,
+  acc_h, flying and writes u, h (29 B); the scatter pass reads pending
+  (4 B): FLIGHT_BYTES_PER_SITE_STEP = 108.
+* avalanche, per site and sweep: the count pass reads nq (4 B), the flux
+  pass reads nq and writes the other buffer (8 B): 12 B.
+
+The machine's bandwidth is measured in the same run as a NumPy copy of a
+256 MiB array (read + write), a fair CPU roofline.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+FLIGHT_BYTES_PER_SITE_STEP = 108
+AVALANCHE_BYTES_PER_SITE_SWEEP = 12
+
+
+def numpy_copy_bandwidth(nbytes: int = 256 << 20, repeats: int = 5) -> float:
+    """GB/s of a NumPy copy (bytes read + written), median of `repeats`."""
+    src = np.ones(nbytes // 8)
+    dst = np.empty_like(src)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        np.copyto(dst, src)
+        times.append(time.perf_counter() - t)
+    return 2 * src.nbytes / statistics.median(times) / 1e9
+
+
+def workload(L: int, shakes: int):
+    from .params import Params
+
+    return Params(L=L, gamma=10.0, seed=0, shakes=shakes)
+
+
+def bench_L(L: int, shakes: int, repeats: int) -> dict:
+    """Time `repeats` runs of the first `shakes` shakes at side L."""
+    from .simulation import STEPS_PER_LAUNCH, Simulation
+
+    p = workload(L, shakes)
+    t = time.perf_counter()
+    with Simulation(p.replace(shakes=1)) as sim:  # compile every kernel for this L
+        sim.run()
+    compile_s = time.perf_counter() - t
+    runs = []
+    for _ in range(repeats):
+        with Simulation(p) as sim:
+            sim.profile = True
+            t = time.perf_counter()
+            recs = sim.run()
+            wall = time.perf_counter() - t
+            ph = dict(sim.phase_seconds)
+        shake_recs = recs[1:]
+        steps = sum(-(-r.flight_steps // STEPS_PER_LAUNCH) * STEPS_PER_LAUNCH
+                    for r in shake_recs)  # steps executed, batches rounded up
+        sweeps = sum(r.sweeps for r in shake_recs)
+        # Every sweep pair also runs when converged: 2 per check round.
+        runs.append(dict(wall=wall, steps=steps, sweeps=sweeps,
+                         hops=sum(r.hops for r in shake_recs), **ph))
+    med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+    sites = L * L
+    total = med["launch"] + med["flight"] + med["avalanche"] + med["observe"]
+    flight_s = med["launch"] + med["flight"]
+    return {
+        "L": L,
+        "shakes": shakes,
+        "repeats": repeats,
+        "compile_s": compile_s,
+        "seconds_per_shake": med["wall"] / shakes,
+        "shakes_per_s": shakes / med["wall"],
+        "flight_site_steps_per_s": sites * med["steps"] / med["flight"],
+        "avalanche_sweeps_per_s": med["sweeps"] / med["avalanche"] if med["avalanche"] else 0,
+        "steps_per_shake": med["steps"] / shakes,
+        "sweeps_per_shake": med["sweeps"] / shakes,
+        "fraction": {
+            "launch (first bounce + its hops)": med["launch"] / total,
+            "flight (RK4, bounces, hops in flight)": med["flight"] / total,
+            "avalanche": med["avalanche"] / total,
+            "observables/output": med["observe"] / total,
+        },
+        "flight_GBps": sites * med["steps"] * FLIGHT_BYTES_PER_SITE_STEP / med["flight"] / 1e9,
+        "avalanche_GBps": (sites * med["sweeps"] * AVALANCHE_BYTES_PER_SITE_SWEEP
+                           / med["avalanche"] / 1e9) if med["avalanche"] else 0,
+        "flight_and_launch_s_per_shake": flight_s / shakes,
+        "bytes_per_site": _bytes_per_site(),
+    }
+
+
+def _bytes_per_site() -> int:
+    from .state import BYTES_PER_SITE
+
+    return BYTES_PER_SITE
+
+
+def reference_ratio(L: int, shakes: int) -> dict | None:
+    """Seconds per shake of the NumPy reference (tests/reference.py) against
+    tiheap on the same workload, in the same run; None outside a checkout."""
+    ref_path = Path(__file__).resolve().parents[1] / "tests" / "reference.py"
+    if not ref_path.is_file():
+        return None
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("tiheap_reference", ref_path)
+    ref = importlib.util.module_from_spec(spec)
+    sys.modules["tiheap_reference"] = ref
+    spec.loader.exec_module(ref)
+    from .simulation import Simulation
+
+    p = workload(L, shakes)
+    with Simulation(p.replace(shakes=1)) as sim:
+        sim.run()  # compile
+    with Simulation(p) as sim:
+        t = time.perf_counter()
+        recs = sim.run()
+        t_ti = time.perf_counter() - t
+        nq_ti = sim.state.nq.to_numpy()
+    t = time.perf_counter()
+    nq = ref.init_layer(p)
+    for k in range(1, shakes + 1):
+        nq, _ = ref.shake(nq, p, k)
+    t_ref = time.perf_counter() - t
+    return {"L": L, "shakes": shakes, "tiheap_s_per_shake": t_ti / shakes,
+            "reference_s_per_shake": t_ref / shakes, "speedup": t_ref / t_ti,
+            "same_result": bool(np.array_equal(nq, nq_ti)), "final_V": recs[-1].V}
+
+
+def run_bench(Ls: list[int], shakes: int, repeats: int, arch: str, threads: int | None,
+              reference_L: int | None, json_path: Path | None,
+              out=sys.stdout) -> dict:
+    from . import backend
+
+    a = backend.init(arch, threads)
+    bw = numpy_copy_bandwidth()
+    result = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                          "python": platform.python_version(), "arch": a.describe(),
+                          "numpy_copy_GBps": bw},
+              "workload": "defaults with gamma = 10, seed 0, first K shakes", "L": []}
+    print(f"tiheap bench on {a.describe()}; NumPy copy bandwidth {bw:.1f} GB/s", file=out)
+    print(f"workload: defaults, gamma = 10, seed 0, first {shakes} shakes; median of "
+          f"{repeats}", file=out)
+    hdr = (f"{'L':>6} {'shakes/s':>9} {'s/shake':>8} {'Msite-steps/s':>13} {'sweeps/s':>9} "
+           f"{'flight GB/s':>11} {'(% of copy)':>11} {'aval GB/s':>9}  time: launch/flight/"
+           f"avalanche/output")
+    print(hdr, file=out)
+    for L in Ls:
+        r = bench_L(L, shakes, repeats)
+        result["L"].append(r)
+        f = list(r["fraction"].values())
+        print(f"{L:>6} {r['shakes_per_s']:>9.3f} {r['seconds_per_shake']:>8.3f} "
+              f"{r['flight_site_steps_per_s'] / 1e6:>13.1f} {r['avalanche_sweeps_per_s']:>9.1f} "
+              f"{r['flight_GBps']:>11.2f} {100 * r['flight_GBps'] / bw:>10.0f}% "
+              f"{r['avalanche_GBps']:>9.2f}  "
+              + "/".join(f"{100 * x:.0f}%" for x in f), file=out, flush=True)
+    if reference_L:
+        rr = reference_ratio(reference_L, min(shakes, 3))
+        result["reference"] = rr
+        if rr is None:
+            print("NumPy reference not found (tests/reference.py: run from a checkout)",
+                  file=out)
+        else:
+            print(f"vs NumPy reference at L = {rr['L']} ({rr['shakes']} shakes): tiheap "
+                  f"{rr['tiheap_s_per_shake']:.3f} s/shake, reference "
+                  f"{rr['reference_s_per_shake']:.2f} s/shake: {rr['speedup']:.0f}x; "
+                  f"identical result: {rr['same_result']}", file=out)
+    if json_path:
+        Path(json_path).write_text(json.dumps(result, indent=1))
+    return result
