@@ -201,7 +201,7 @@ class Simulation:
                     f"(max_flight_time); nu or gamma may be too large")
             flight.steps(s, STEPS_PER_LAUNCH, step, p.dt, p.nu, seed, k, p.xi, p.n0sq, p.n1sq)
             step += STEPS_PER_LAUNCH
-        steps_taken = self._flight_steps(step)
+        steps_taken = int(s.steps_needed[None])
         t_flight = self._lap("flight", t_launch)
         avalanche.reset(s)
         stop2 = p.slope_stop**2
@@ -245,12 +245,6 @@ class Simulation:
 
         observe.row_sums(self.state)
         return int(self.state.row_mass.to_numpy().sum())
-
-    def _flight_steps(self, step_upper: int) -> int:
-        # Steps actually needed: the last settling happened in step
-        # floor(t_settle / dt); later steps of the launch batch were no-ops.
-        t = float(self.state.t_settle[None])
-        return 0 if t <= 0 else min(step_upper, int(t / self.params.dt) + 1)
 
     def _observe(self, k: int, steps: int | None, wall: float) -> ShakeRecord:
         from .kernels import observe

@@ -50,6 +50,7 @@ class State:
         # Scalars.
         self.flying_count = ti.field(ti.i32, ())
         self.t_settle = ti.field(ti.f32, ())  # time of the last settling this shake
+        self.steps_needed = ti.field(ti.i32, ())  # RK4 steps until the last settling
         self.rmax_max = ti.field(ti.f32, ())  # largest hop range this shake
         self.active = ti.field(ti.i32, ())  # faces steeper than the stop slope
         self.sweeps = ti.field(ti.i32, ())  # avalanche sweeps done this shake

@@ -27,6 +27,7 @@ def launch(s: ti.template(), seed: ti.u32, shake: ti.i32, gamma: ti.f32, xi: ti.
     """The layer hits the resting plate with speed gamma and rebounds (first bounce)."""
     seed_key = rng.key(seed, ti.u32(rng.STREAM_HOP))
     s.t_settle[None] = 0.0
+    s.steps_needed[None] = 0
     s.rmax_max[None] = 0.0
     s.flying_count[None] = 0
     for i in s.row_bounces:
@@ -35,7 +36,7 @@ def launch(s: ti.template(), seed: ti.u32, shake: ti.i32, gamma: ti.f32, xi: ti.
     for i, j in s.nq:
         s.nbounce[i, j] = 0
         s.pending[i, j] = 0
-        hop.bounce(s, i, j, gamma, 0.0, 0.0, xi, n0sq, n1sq)
+        hop.bounce(s, i, j, gamma, 0.0, 0.0, -1, xi, n0sq, n1sq)
     for i, j in s.nq:
         hop.scatter_site(s, i, j, seed_key, shake)
     for i, j in s.nq:
@@ -118,7 +119,7 @@ def steps(s: ti.template(), nsteps: ti.template(), step0: ti.i32, dt: ti.f32, nu
                     u_land = u0 + th * (u1 - u0)
                     t_event = (ti.cast(step0 + k, ti.f32) + th) * dt
                     hop.bounce(s, i, j, ti.abs(u_land), (1.0 - th) * dt, t_event,
-                               xi, n0sq, n1sq)
+                               step0 + k, xi, n0sq, n1sq)
                 else:
                     s.u[i, j] = u1
                     s.h[i, j] = h1

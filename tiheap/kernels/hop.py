@@ -24,8 +24,9 @@ def alpha(n: ti.f32, n0sq: ti.f32, n1sq: ti.f32) -> ti.f32:
 
 @ti.func
 def bounce(s: ti.template(), i: ti.i32, j: ti.i32, speed: ti.f32, tau: ti.f32,
-           t_event: ti.f32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
-    """Site (i, j) hits the plate with `speed` at time `t_event`.
+           t_event: ti.f32, step: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+    """Site (i, j) hits the plate with `speed` at time `t_event`, in RK4 step
+    `step` (-1: the launch).
 
     `tau` is what is left of the current time step after the impact; a site
     that rebounds flies it ballistically (so that with nu = 0 flights are
@@ -39,6 +40,7 @@ def bounce(s: ti.template(), i: ti.i32, j: ti.i32, speed: ti.f32, tau: ti.f32,
         s.h[i, j] = 0.0
         s.u[i, j] = 0.0
         ti.atomic_max(s.t_settle[None], t_event)
+        ti.atomic_max(s.steps_needed[None], step + 1)  # steps 0..step were needed
     else:
         s.flying[i, j] = ti.i8(1)
         s.pending[i, j] = s.nq[i, j]

@@ -1,0 +1,84 @@
+"""Shared test setup: Taichi once per session on the CPU, and small Params.
+
+Taichi can be initialised only once per process; whatever needs another
+thread count runs tests/sim_worker.py in a subprocess (see `run_worker`).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import tiheap.backend
+from tiheap.params import Params
+
+#: Thread count of the test process itself.
+THREADS = 2
+
+tiheap.backend.init("cpu", THREADS)
+
+TESTS = Path(__file__).resolve().parent
+
+
+def small_params(L: int = 16, **changes) -> Params:
+    """Default parameters on a small lattice (validated as usual)."""
+    return Params(L=L, **changes)
+
+
+@pytest.fixture
+def params():
+    """Factory fixture: ``params(L=8, gamma=3.0)`` -> validated Params."""
+    return small_params
+
+
+def run_worker(params: Params, shakes: int, threads: int, tmp_path: Path,
+               tag: str = "run") -> dict:
+    """Run a Simulation in a fresh process on `threads` CPU threads.
+
+    Returns {"nq": final quanta, "records": list of ShakeRecord dicts without
+    wall_s, "threads": threads the worker actually ran on}.
+    """
+    out = tmp_path / f"{tag}.npz"
+    cfg = tmp_path / f"{tag}.json"
+    cfg.write_text(json.dumps({"params": params.to_dict(), "shakes": shakes,
+                               "threads": threads, "out": str(out)}))
+    proc = subprocess.run([sys.executable, str(TESTS / "sim_worker.py"), str(cfg)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, f"worker failed:\n{proc.stdout}\n{proc.stderr}"
+    data = np.load(out, allow_pickle=False)
+    return {"nq": data["nq"], "records": json.loads(str(data["records"])),
+            "threads": int(data["threads"])}
+
+
+def record_dicts(records) -> list[dict]:
+    """ShakeRecords as dicts without the wall-clock time (never reproducible)."""
+    out = []
+    for r in records:
+        d = r.as_dict()
+        d.pop("wall_s")
+        out.append(d)
+    return out
+
+
+@pytest.fixture
+def pooled_state():
+    """Factory fixture: ``pooled_state(L)`` -> a tiheap State from the same pool
+    Simulation draws from (kernels compile once per State), handed back at
+    teardown. Tests set every field they rely on before use."""
+    from tiheap import state as _state
+
+    taken = []
+
+    def get(L: int):
+        s = _state.acquire(L)
+        taken.append(s)
+        return s
+
+    yield get
+    for s in taken:
+        _state.release(s)

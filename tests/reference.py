@@ -1,0 +1,444 @@
+"""A slow, plain NumPy implementation of docs/model.md ("Numerical method").
+
+This file is written from the document, not from the kernels: it is what the
+Taichi code is tested against (tests/test_reference.py). It favours being
+obviously right over being fast; lattices up to L ~ 16 are fine.
+
+Conventions that make it bit-compatible with the float32 Taichi kernels:
+
+* every float is an ``np.float32`` scalar or array and every constant is
+  wrapped in ``F(...)``, so no operation is ever done in float64;
+* elementwise NumPy float32 operations are single IEEE operations (no fused
+  multiply-adds), evaluated in the order written in the document;
+* hashes are computed on Python ints masked to 32 bits (wrapping uint32);
+* mass is an exact integer count of quanta (2^16 per grain).
+
+Where the document leaves an evaluation order open (it does not spell out
+``xi u_r^2``, the ballistic ``u_r tau - tau^2/2`` or the Hermite basis), the
+obvious left-to-right reading is used and marked "order:" below.
+
+Scalar parameters reach the kernels as float32 kernel arguments converted
+from the float64 ``Params`` values (round to nearest); derived numbers
+(beta, tan(theta_c), the squared stop slope, eta * avalanche_dt) are formed
+in float64 first, as tiheap/simulation.py passes them. ``KernelArgs`` holds
+them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+F = np.float32
+MASK32 = 0xFFFFFFFF
+QUANTA_PER_GRAIN = 1 << 16
+Q = QUANTA_PER_GRAIN
+INV_Q = F(1.0 / 65536.0)  # exact power of two
+STREAM_INIT = 1
+STREAM_HOP = 2
+GOLDEN = 0x9E3779B9
+MAX_ATTEMPTS = 64
+BISECTIONS = 40
+
+
+# ---- random numbers --------------------------------------------------------
+
+
+def lowbias32(x: int) -> int:
+    """Chris Wellons' lowbias32 on a uint32 (Python int, wrapping arithmetic)."""
+    x &= MASK32
+    x ^= x >> 16
+    x = (x * 0x7FEB352D) & MASK32
+    x ^= x >> 15
+    x = (x * 0x846CA68B) & MASK32
+    x ^= x >> 16
+    return x
+
+
+def combine(h: int, x: int) -> int:
+    """combine(h, x) = lowbias32((h ^ x) + 0x9e3779b9)."""
+    return lowbias32(((h & MASK32) ^ (x & MASK32)) + GOLDEN)
+
+
+def key(seed: int, stream: int) -> int:
+    return combine(lowbias32(seed), stream)
+
+
+def u01(h: int) -> np.float32:
+    """(h >> 8) * 2^-24: a float32 in [0, 1), exact."""
+    return F((h & MASK32) >> 8) * F(2.0**-24)
+
+
+# ---- parameters as the kernels see them -------------------------------------
+
+
+@dataclass(frozen=True)
+class KernelArgs:
+    L: int
+    seed: int
+    nbar: np.float32
+    delta: np.float32
+    gamma: np.float32
+    xi: np.float32
+    n0sq: np.float32
+    n1sq: np.float32
+    nu: np.float32
+    dt: np.float32
+    sc: np.float32  # tan(theta_c)
+    stop2: np.float32  # (tan(theta_c) (1 + cutoff))^2
+    beta: np.float32
+    edt: np.float32  # eta * avalanche_dt
+    max_sweeps: int
+    max_steps: int
+
+    @classmethod
+    def of(cls, p) -> KernelArgs:
+        return cls(
+            L=p.L, seed=p.seed, nbar=F(p.nbar), delta=F(p.delta), gamma=F(p.gamma),
+            xi=F(p.xi), n0sq=F(p.n0sq), n1sq=F(p.n1sq), nu=F(p.nu), dt=F(p.dt),
+            sc=F(p.slope_c), stop2=F(p.slope_stop**2), beta=F(p.beta),
+            edt=F(p.eta * p.avalanche_dt), max_sweeps=p.max_sweeps,
+            max_steps=math.ceil(p.max_flight_time / p.dt),
+        )
+
+
+def _args(p) -> KernelArgs:
+    return p if isinstance(p, KernelArgs) else KernelArgs.of(p)
+
+
+def alpha(n: np.float32, a: KernelArgs) -> np.float32:
+    """Restitution alpha(n) = n0sq / (n^2 + n1sq), float32."""
+    return a.n0sq / (n * n + a.n1sq)
+
+
+def n_of(q) -> np.float32:
+    """Density in grains (float32) of an integer number of quanta."""
+    return F(q) * INV_Q
+
+
+# ---- initial layer ----------------------------------------------------------
+
+
+def init_layer(p) -> np.ndarray:
+    """Initial quanta: n = nbar (1 + delta (2 x - 1)), floor(n 65536 + 0.5)."""
+    a = _args(p)
+    L = a.L
+    k = key(a.seed, STREAM_INIT)
+    nq = np.zeros((L, L), dtype=np.int64)
+    for i in range(L):
+        for j in range(L):
+            x = u01(combine(k, i * L + j))
+            n = a.nbar * (F(1.0) + a.delta * (F(2.0) * x - F(1.0)))
+            nq[i, j] = int(np.floor(n * F(65536.0) + F(0.5)))
+    return nq
+
+
+# ---- hopping ----------------------------------------------------------------
+
+
+def hop_key(seed: int, shake: int, site: int, bounce: int) -> int:
+    """K = combine(combine(combine(key(seed, 2), k), s), b)."""
+    return combine(combine(combine(key(seed, STREAM_HOP), shake), site), bounce)
+
+
+def packet_displacement(kp: int, rmax: np.float32) -> tuple[int, int]:
+    """(trunc(R cos phi), trunc(R sin phi)) of the packet with key Kp."""
+    r = u01(combine(kp, 0)) * F(rmax)
+    cx, cy = F(1.0), F(0.0)
+    for att in range(MAX_ATTEMPTS):
+        x = F(2.0) * u01(combine(kp, 2 * att + 1)) - F(1.0)
+        y = F(2.0) * u01(combine(kp, 2 * att + 2)) - F(1.0)
+        r2 = x * x + y * y
+        if F(0.0) < r2 <= F(1.0):
+            rr = np.sqrt(r2)
+            cx, cy = x / rr, y / rr
+            break
+    return int(r * cx), int(r * cy)  # int() truncates toward zero
+
+
+def packets(mass_q: int) -> list[int]:
+    """Masses (quanta) of the N = floor(n) + 1 packets; zero-mass ones kept."""
+    npk = mass_q // Q + 1
+    return [Q] * (npk - 1) + [mass_q - (npk - 1) * Q]
+
+
+def scatter_site(nq: np.ndarray, i: int, j: int, mass_q: int, rmax: np.float32, K: int) -> int:
+    """Add the packets of site (i, j) (key K) to nq in place; return its hop count."""
+    L = nq.shape[0]
+    hops = 0
+    for pidx, m in enumerate(packets(mass_q)):
+        if m == 0:
+            continue  # packets of zero mass are not drawn
+        di, dj = packet_displacement(combine(K, pidx), rmax)
+        nq[(i + di) % L, (j + dj) % L] += m
+        if di != 0 or dj != 0:
+            hops += 1
+    return hops
+
+
+# ---- flight -----------------------------------------------------------------
+
+
+def laplacian(f: np.ndarray) -> np.ndarray:
+    """Lap(f)_ij = (((f[i+1,j] + f[i-1,j]) + f[i,j+1]) + f[i,j-1]) - 4 f[i,j], periodic."""
+    f = f.astype(np.float32)
+    return (((np.roll(f, -1, 0) + np.roll(f, 1, 0)) + np.roll(f, -1, 1))
+            + np.roll(f, 1, 1)) - F(4.0) * f
+
+
+def hermite(h0, m0, h1, m1, th) -> np.float32:
+    """Cubic Hermite interpolant on [0, 1] (order: the four basis terms summed left to right)."""
+    t2 = th * th
+    t3 = t2 * th
+    return (((F(2.0) * t3 - F(3.0) * t2 + F(1.0)) * h0 + (t3 - F(2.0) * t2 + th) * m0)
+            + (F(3.0) * t2 - F(2.0) * t3) * h1) + (t3 - t2) * m1
+
+
+def land_fraction(h0, m0, h1, m1) -> np.float32:
+    """First root in (0, 1] of the Hermite cubic: 40 bisections, keep hi."""
+    lo, hi = F(0.0), F(1.0)
+    for _ in range(BISECTIONS):
+        mid = F(0.5) * (lo + hi)
+        if hermite(h0, m0, h1, m1, mid) >= F(0.0):
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+@dataclass
+class Stats:
+    bounces: int = 0  # rebounds that set mass aside (launch included)
+    hops: int = 0  # packets that landed on another site
+    t_settle: np.float32 = F(0.0)  # time of the last settling
+    rmax_max: np.float32 = F(0.0)
+    steps: int = 0  # RK4 steps until nothing flies
+    sweeps: int = 0
+    liftoffs: int = 0  # resting sites pulled into flight by the coupling
+    settles: int = 0  # impacts with Rmax < 1 (launch included)
+
+
+class Layer:
+    """The state of one shake in progress."""
+
+    def __init__(self, nq: np.ndarray, p) -> None:
+        self.a = _args(p)
+        L = self.a.L
+        self.nq = np.array(nq, dtype=np.int64)
+        assert self.nq.shape == (L, L)
+        self.h = np.zeros((L, L), np.float32)
+        self.u = np.zeros((L, L), np.float32)
+        self.flying = np.zeros((L, L), bool)
+        self.nbounce = np.zeros((L, L), np.int64)
+        self.pending = np.zeros((L, L), np.int64)
+        self.rmax = np.zeros((L, L), np.float32)
+        self.stats = Stats()
+
+    def bounce(self, i: int, j: int, speed, tau, t_event) -> None:
+        a = self.a
+        ur = alpha(n_of(self.nq[i, j]), a) * speed  # n before the bounce
+        rmax = a.xi * ur * ur  # order: (xi u_r) u_r
+        if rmax < F(1.0):
+            self.flying[i, j] = False
+            self.h[i, j] = F(0.0)
+            self.u[i, j] = F(0.0)
+            self.stats.t_settle = max(self.stats.t_settle, F(t_event))
+            self.stats.settles += 1
+        else:
+            self.flying[i, j] = True
+            self.pending[i, j] = self.nq[i, j]
+            self.nq[i, j] = 0
+            self.rmax[i, j] = rmax
+            self.h[i, j] = ur * tau - F(0.5) * tau * tau  # order: u_r tau - (tau/2) tau
+            self.u[i, j] = ur - tau
+            self.nbounce[i, j] += 1
+            self.stats.bounces += 1
+            self.stats.rmax_max = max(self.stats.rmax_max, rmax)
+
+    def scatter(self, shake: int) -> None:
+        """Redistribute every set-aside mass (integer additions: order is irrelevant)."""
+        a = self.a
+        L = a.L
+        for i in range(L):
+            for j in range(L):
+                m = int(self.pending[i, j])
+                if m > 0:
+                    K = hop_key(a.seed, shake, i * L + j, int(self.nbounce[i, j]) - 1)
+                    self.stats.hops += scatter_site(self.nq, i, j, m, self.rmax[i, j], K)
+                    self.pending[i, j] = 0
+
+    def launch(self, shake: int) -> None:
+        a = self.a
+        self.stats = Stats()
+        self.h[:] = 0.0
+        self.u[:] = 0.0
+        self.flying[:] = False
+        self.nbounce[:] = 0
+        self.pending[:] = 0
+        for i in range(a.L):
+            for j in range(a.L):
+                self.bounce(i, j, a.gamma, F(0.0), F(0.0))
+        self.scatter(shake)
+
+    def step(self, step: int, shake: int) -> None:
+        """One RK4 step with index `step` (t = step dt)."""
+        a = self.a
+        nu, dt = a.nu, a.dt
+        half = F(0.5) * dt
+        sixth = dt / F(6.0)
+        one = F(1.0)
+        two = F(2.0)
+        u, h = self.u, self.h
+        # 1. Lift-off of resting sites that the coupling pulls up.
+        k1 = nu * laplacian(u) - one
+        lift = (~self.flying) & (k1 > F(0.0))
+        self.stats.liftoffs += int(np.count_nonzero(lift))
+        self.flying |= lift
+        fl = self.flying
+        zero = np.float32(0.0)
+        # 2. RK4 stages; resting sites have ua = ub = 0.
+        acc_u = k1
+        acc_h = u.copy()
+        ua = np.where(fl, u + half * k1, zero)
+        k2 = nu * laplacian(ua) - one
+        acc_u = acc_u + two * k2
+        acc_h = acc_h + two * ua
+        ub = np.where(fl, u + half * k2, zero)
+        k3 = nu * laplacian(ub) - one
+        acc_u = acc_u + two * k3
+        acc_h = acc_h + two * ub
+        ua = np.where(fl, u + dt * k3, zero)
+        k4 = nu * laplacian(ua) - one
+        u1 = u + sixth * (acc_u + k4)
+        h1 = h + sixth * (acc_h + ua)
+        # 3-4. Update, landing and bounce, site by site.
+        for i, j in zip(*np.nonzero(fl), strict=True):
+            u0, h0 = u[i, j], h[i, j]
+            if h1[i, j] < F(0.0):
+                th = land_fraction(h0, dt * u0, h1[i, j], dt * u1[i, j])
+                u_land = u0 + th * (u1[i, j] - u0)
+                t_event = (F(step) + th) * dt
+                self.bounce(i, j, abs(u_land), (one - th) * dt, t_event)
+            else:
+                u[i, j] = u1[i, j]
+                h[i, j] = h1[i, j]
+        # 5. Scatter the set-aside masses.
+        self.scatter(shake)
+
+    def fly(self, shake: int) -> None:
+        """Steps until no site flies."""
+        step = 0
+        while self.flying.any():
+            if step >= self.a.max_steps:
+                raise RuntimeError("reference flight exceeded max_flight_time")
+            self.step(step, shake)
+            step += 1
+        self.stats.steps = step
+
+
+# ---- avalanche --------------------------------------------------------------
+
+
+def face_slopes2(nq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """s^2 on the x-faces ((i,j)|(i+1,j)) and y-faces ((i,j)|(i,j+1)), float32."""
+    n = nq.astype(np.float32) * INV_Q
+    xp = np.roll(n, -1, 0)  # n[i+1, j]
+    yp = np.roll(n, -1, 1)  # n[i, j+1]
+    # x-face: g across, gt from the y-differences of both cells.
+    g = xp - n
+    gt = ((np.roll(n, -1, 1) - np.roll(n, 1, 1)) + (np.roll(xp, -1, 1) - np.roll(xp, 1, 1))) \
+        * F(0.25)
+    sx = g * g + gt * gt
+    g = yp - n
+    gt = ((np.roll(n, -1, 0) - np.roll(n, 1, 0)) + (np.roll(yp, -1, 0) - np.roll(yp, 1, 0))) \
+        * F(0.25)
+    sy = g * g + gt * gt
+    return sx, sy
+
+
+def face_quanta(dq: np.ndarray, s2: np.ndarray, a: KernelArgs) -> np.ndarray:
+    """Quanta moved toward the lower cell: sign(dq) trunc(c |dq|) where s^2 > sc^2."""
+    sc2 = a.sc * a.sc
+    steep = s2 > sc2
+    s2s = np.where(steep, s2, F(1.0))  # keep sqrt away from the flat faces
+    c = np.minimum(a.edt * (a.beta * s2s - F(1.0)),
+                   F(0.25) * (F(1.0) - a.sc / np.sqrt(s2s)))
+    q = (c * np.abs(dq).astype(np.float32)).astype(np.int64)  # truncation toward zero
+    q = np.where(dq < 0, -q, q)
+    return np.where(steep, q, 0)
+
+
+def count_steep(nq: np.ndarray, p) -> int:
+    a = _args(p)
+    sx, sy = face_slopes2(nq)
+    return int(np.count_nonzero(sx > a.stop2) + np.count_nonzero(sy > a.stop2))
+
+
+def sweep(nq: np.ndarray, p) -> tuple[np.ndarray, bool]:
+    """One Jacobi sweep in flux form; (new quanta, whether it was active)."""
+    a = _args(p)
+    if count_steep(nq, a) == 0:
+        return nq.copy(), False
+    sx, sy = face_slopes2(nq)
+    fx = face_quanta(np.roll(nq, -1, 0) - nq, sx, a)  # from (i+1,j) into (i,j)
+    fy = face_quanta(np.roll(nq, -1, 1) - nq, sy, a)  # from (i,j+1) into (i,j)
+    gain = (fx - np.roll(fx, 1, 0)) + (fy - np.roll(fy, 1, 1))
+    return nq + gain, True
+
+
+def avalanche(nq: np.ndarray, p) -> tuple[np.ndarray, int]:
+    """Sweeps until no face is steeper than the stop slope; (quanta, sweeps done)."""
+    a = _args(p)
+    nq = np.array(nq, dtype=np.int64)
+    sweeps = 0
+    while True:
+        nq, active = sweep(nq, a)
+        if not active:
+            return nq, sweeps
+        sweeps += 1
+        if sweeps > a.max_sweeps:
+            raise RuntimeError("reference avalanche did not converge")
+
+
+# ---- a whole shake and the observables ---------------------------------------
+
+
+def shake(nq: np.ndarray, p, k: int) -> tuple[np.ndarray, Stats]:
+    """Shake number k (k = 1 first): launch, flight and bounces, avalanche."""
+    layer = Layer(nq, p)
+    layer.launch(k)
+    layer.fly(k)
+    out, sweeps = avalanche(layer.nq, layer.a)
+    layer.stats.sweeps = sweeps
+    return out, layer.stats
+
+
+def flight_phase(nq: np.ndarray, p, k: int) -> Layer:
+    """Launch and flight only (the state the avalanche starts from)."""
+    layer = Layer(nq, p)
+    layer.launch(k)
+    layer.fly(k)
+    return layer
+
+
+def heaplet_length(nq: np.ndarray) -> float:
+    """l = sum n^2 / sum n, rows summed serially in float64, then rows by NumPy."""
+    nq = np.asarray(nq)
+    mass_rows, n2_rows = [], []
+    for row in nq:
+        m = 0.0
+        n2 = 0.0
+        for q in row:
+            m += float(q)
+            nf = float(q) * 2.0**-16
+            n2 += nf * nf
+        mass_rows.append(m)
+        n2_rows.append(n2)
+    mass = float(np.array(mass_rows).sum()) / QUANTA_PER_GRAIN
+    return float(np.array(n2_rows).sum()) / mass if mass > 0 else 0.0
+
+
+def heaplet_volume(nq: np.ndarray) -> float:
+    return heaplet_length(nq) ** 3
