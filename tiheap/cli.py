@@ -13,7 +13,7 @@ from pathlib import Path
 from .errors import UserError
 from .params import DOCS, Params, load_config, xi_from_grain_diameter
 
-SUBCOMMANDS = ("run", "resume", "bench")
+SUBCOMMANDS = ("run", "resume", "bench", "reproduce", "sweep", "analyze", "movie")
 
 # CLI flag -> parameter name (flags use dashes, TOML keys underscores).
 _PARAM_FLAGS = ["L", "gamma", "nbar", "delta", "shakes", "seed", "xi", "nu", "eta", "cutoff",
@@ -108,6 +108,23 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--reference-L", type=_number(int), default=32,
                    help="L of the comparison with the NumPy reference (0: skip)")
     b.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+
+    rp = sub.add_parser("reproduce", help="answer the six standard questions (figures, report)",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                        description="Run the ensembles behind MODEL.md's six questions on "
+                        "Dask, fit them, and write fig1..fig6 and report.md/json. Resumable: "
+                        "rerunning skips completed runs.")
+    rp.add_argument("--quick", action="store_true",
+                    help="a reduced version (small L, few seeds and shakes) for CI")
+    rp.add_argument("--out", type=Path, default=Path("reproduce"), help="output directory")
+    rp.add_argument("--workers", type=_number(int), default=None,
+                    help="workers of the embedded local cluster (default: one per core)")
+    rp.add_argument("--scheduler", default=None,
+                    help="a Dask scheduler address or scheduler JSON file instead")
+
+    from .sweep.command import add_sweep_parser
+
+    add_sweep_parser(sub)
     return ap
 
 
@@ -161,6 +178,18 @@ def main(argv: list[str] | None = None) -> int:
     from .job import GuardTripped
 
     try:
+        if args.command == "sweep":
+            from .sweep.command import sweep_command
+
+            return sweep_command(args)
+        if args.command == "reproduce":
+            from .experiments.reproduce import reproduce
+
+            rep = reproduce(args.out, quick=args.quick, workers=args.workers,
+                            scheduler=args.scheduler, progress=sys.stderr.isatty())
+            print(f"tiheap reproduce ({rep.results['mode']}): figures and report in "
+                  f"{args.out}/ ({sum(rep.wall_s.values()):.0f} s)")
+            return 0
         if args.command == "bench":
             from .bench import run_bench
 

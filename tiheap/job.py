@@ -189,6 +189,8 @@ def _drive(sim, out: Path, opts: RunOptions, arch, every: int, t0: float,
         saved = ckpt.write_last_good(out / "checkpoints", sim, arch.name)
         raise GuardTripped(f"{e}; the last good state (after shake "
                            f"{sim.last_good_state()[0]}) is saved in {saved}") from None
+    finally:
+        sim.close()
     wall = time.perf_counter() - t0
     return RunResult(out=out, params=params, arch=arch.describe(), records=records,
                      wall_s=wall, shake_wall_s=sum(r.wall_s for r in records[1:]),

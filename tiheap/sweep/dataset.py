@@ -13,9 +13,12 @@ tiheap.simulation (analysis machines need not have Taichi working).
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 import tomllib
+import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -87,8 +90,21 @@ def open_run_dir(path: str | Path) -> xr.Dataset:
             if isinstance(value, bool | int | float | str):
                 attrs[key] = value
     k = cols.pop("k")
+    timing = _read_timing(path / "timing.csv", k)
+    if timing is not None and "wall_s" not in cols:
+        cols["wall_s"] = timing
     return xr.Dataset({name: ("k", v) for name, v in cols.items()}, coords={"k": k},
                       attrs=attrs)
+
+
+def _read_timing(path: Path, k: np.ndarray) -> np.ndarray | None:
+    """wall_s per shake from timing.csv (k, wall_s), NaN where a row is missing."""
+    if not path.is_file():
+        return None
+    with path.open(newline="") as f:
+        rows = [r for r in csv.reader(f)][1:]
+    wall = dict((int(r[0]), float(r[1])) for r in rows if len(r) == 2 and all(r))
+    return np.array([wall.get(int(kk), math.nan) for kk in k])
 
 
 # ---- a sweep store ------------------------------------------------------------
@@ -110,22 +126,30 @@ def _open_store(path: Path) -> xr.Dataset:
     run_ids = np.full(shape, "", dtype=object)
     complete = np.zeros(shape, dtype=bool)
     run_wall = np.full(shape, math.nan)
-    loaded: dict[tuple, dict] = {}
+    cells: dict[tuple, str] = {}
     for rid, coords in meta["runs"].items():
         try:
             cell = tuple(index[d][coords[d]] for d in dims)
         except KeyError:
             continue  # a run of coordinates the axes no longer list
         run_ids[cell] = rid
-        if _store.run_status(path, rid) != _store.COMPLETE:
-            continue
+        if _store.run_status(path, rid) == _store.COMPLETE:
+            cells[cell] = rid
+
+    def load(rid: str) -> dict:
         g = zarr.open_group(str(path / rid), mode="r", zarr_format=3)
         attrs = dict(g.attrs)
-        series = {c: g[c][:] for c in attrs["series_columns"]}
-        loaded[cell] = {"series": series, "snapshots": g["snapshots"],
-                        "snapshot_k": g["snapshot_k"][:]}
+        return {"run_id": rid, "series": {c: g[c][:] for c in attrs["series_columns"]},
+                "snapshots": g["snapshots"], "snapshot_k": g["snapshot_k"][:],
+                "wall_s": float(attrs.get("wall_s", math.nan))}
+
+    # Opening a group costs ~2 ms per array, mostly waiting on zarr's I/O
+    # loop: a few threads overlap it (2-3x faster on large sweeps).
+    with ThreadPoolExecutor(max_workers=8) as pool:
+        loaded = dict(zip(cells, pool.map(load, cells.values()), strict=True))
+    for cell, run in loaded.items():
         complete[cell] = True
-        run_wall[cell] = float(attrs.get("wall_s", math.nan))
+        run_wall[cell] = run["wall_s"]
 
     columns: list[str] = []
     for run in loaded.values():
@@ -146,7 +170,7 @@ def _open_store(path: Path) -> xr.Dataset:
     data_vars["run_wall_s"] = (dims, run_wall)
     coords: dict[str, Any] = {d: np.asarray(v) for d, v in axes.items()}
     coords["k"] = np.arange(nk)
-    snap_vars, snap_coords = _snapshot_vars(loaded, shape, dims)
+    snap_vars, snap_coords = _snapshot_vars(loaded, shape, dims, path)
     data_vars.update(snap_vars)
     coords.update(snap_coords)
 
@@ -157,8 +181,8 @@ def _open_store(path: Path) -> xr.Dataset:
     return xr.Dataset(data_vars, coords=coords, attrs=attrs)
 
 
-def _snapshot_vars(loaded: dict[tuple, dict], shape: tuple,
-                   dims: list[str]) -> tuple[dict, dict]:
+def _snapshot_vars(loaded: dict[tuple, dict], shape: tuple, dims: list[str],
+                   path: Path) -> tuple[dict, dict]:
     """Lazy (dask) snapshots over (axes..., snap, x, y), NaN where missing.
 
     Lazy because they can be large (n_snap L^2 floats per run) and analysis
@@ -171,11 +195,14 @@ def _snapshot_vars(loaded: dict[tuple, dict], shape: tuple,
     if not with_snaps:
         return {}, {}
     sides = {r["snapshots"].shape[1:] for r in with_snaps.values()}
-    if len(sides) != 1:
-        return {}, {}  # L is an axis: snapshots of different sizes do not stack
+    if len(sides) != 1:  # L is an axis: snapshots of different sizes do not stack
+        warnings.warn("snapshots of different lattice sizes are left out of the Dataset; "
+                      "read them per run with tiheap.sweep.store.read_run", stacklevel=3)
+        return {}, {}
     side = sides.pop()
     n_snap = max(r["snapshots"].shape[0] for r in with_snaps.values())
     chunks = (1, *side)
+    tag = hashlib.sha256(str(path.absolute()).encode()).hexdigest()[:12]
     blocks = []
     ks = np.full(shape + (n_snap,), -1, dtype=np.int64)
     for cell in np.ndindex(*shape):
@@ -183,7 +210,8 @@ def _snapshot_vars(loaded: dict[tuple, dict], shape: tuple,
         if run is None:
             blocks.append(da.full((n_snap, *side), np.nan, dtype=np.float32, chunks=chunks))
             continue
-        a = da.from_zarr(run["snapshots"])
+        # An explicit name spares dask hashing every zarr array (~1.5 ms each).
+        a = da.from_zarr(run["snapshots"], name=f"tiheap-snapshots-{tag}-{run['run_id']}")
         if a.shape[0] < n_snap:
             pad = da.full((n_snap - a.shape[0], *side), np.nan, dtype=np.float32,
                           chunks=chunks)

@@ -28,6 +28,8 @@ from ..errors import UserError
 from . import store as _store
 from .spec import RunSpec, SweepSpec, load_spec
 
+logger = logging.getLogger("tiheap.sweep")
+
 #: Environment of the worker processes of the embedded cluster: no version
 #: check, no banner, single-threaded BLAS. The Taichi thread count is not set
 #: here: each task passes `threads` to ti.init (cpu_max_num_threads), which
@@ -174,9 +176,17 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
                dynamic_ncols=True, file=sys.stderr, disable=not progress, smoothing=0.1)
     token = uuid.uuid4().hex[:8]
     meta: dict[str, tuple[RunSpec, int]] = {}
+
+    def note(msg: str) -> None:
+        # Above the bar when there is one; else a warning the caller can silence.
+        if progress:
+            bar.write(msg, file=sys.stderr)
+        else:
+            logger.warning(msg)
+
     with contextlib.ExitStack() as stack:
         client = _client(stack, scheduler, workers, len(todo))
-        _warn_threads(client, bar)
+        _warn_threads(client, note)
 
         def submit(run: RunSpec, attempt: int):
             key = f"tiheap-{run.run_id}-{token}-{attempt}"
@@ -196,7 +206,7 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
                 else:
                     error, tb = _describe(fut)
                     if attempt <= retries:
-                        bar.write(f"tiheap sweep: {run.run_id} failed ({error}); retrying")
+                        note(f"tiheap sweep: {run.run_id} failed ({error}); retrying")
                         pending.add(submit(run, attempt + 1))
                     else:
                         result.failed.append(RunFailure(run.run_id, run.coords, error,
@@ -229,17 +239,31 @@ def _describe(fut: Any) -> tuple[str, str]:
     return f"{type(exc).__name__}: {text}", tb
 
 
+def local_cluster(n_workers: int) -> Any:
+    """The embedded cluster: `n_workers` single-threaded, spawned worker processes.
+
+    Call inside ``dask.config.set(DASK_CONFIG)`` (run_sweep does) so that
+    workers are spawned, also when the nanny restarts one. No dashboard; the
+    scheduler's HTTP endpoint takes a free local port (by default it tries
+    8787 and warns when another cluster holds it).
+    """
+    from distributed import LocalCluster
+
+    return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                        env=dict(WORKER_ENV), dashboard_address=None,
+                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                        silence_logs=logging.ERROR)
+
+
 def _client(stack: contextlib.ExitStack, scheduler: Any, workers: int | None,
             n_runs: int) -> Any:
     """A Client on the embedded cluster or on the one `scheduler` names."""
-    from distributed import Client, LocalCluster
+    from distributed import Client
     from distributed.deploy import Cluster
 
     if scheduler is None:
         n = workers or max(1, min(os.cpu_count() or 1, n_runs))
-        cluster = stack.enter_context(LocalCluster(
-            n_workers=n, threads_per_worker=1, processes=True, env=dict(WORKER_ENV),
-            dashboard_address=None, silence_logs=logging.ERROR))
+        cluster = stack.enter_context(local_cluster(n))
         return stack.enter_context(Client(cluster))
     if isinstance(scheduler, Client):
         return scheduler
@@ -257,7 +281,7 @@ def _client(stack: contextlib.ExitStack, scheduler: Any, workers: int | None,
                     f"existing scheduler file")
 
 
-def _warn_threads(client: Any, bar: Any) -> None:
+def _warn_threads(client: Any, note: Any) -> None:
     """Taichi is not thread-safe: tasks are serialised per process (see task),
     so workers with several threads waste them. Say so once."""
     try:
@@ -265,7 +289,7 @@ def _warn_threads(client: Any, bar: Any) -> None:
     except Exception:
         return
     if not info:
-        bar.write("tiheap sweep: no workers connected yet; tasks wait for them")
+        note("tiheap sweep: no workers connected yet; tasks wait for them")
     elif any(w.get("nthreads", 1) > 1 for w in info.values()):
-        bar.write("tiheap sweep: some workers have several threads; runs are serialised "
-                  "per process (Taichi is not thread-safe): start workers with --nthreads 1")
+        note("tiheap sweep: some workers have several threads; runs are serialised per "
+             "process (Taichi is not thread-safe): start workers with --nthreads 1")

@@ -47,6 +47,8 @@ RUN_DEFAULTS: dict[str, Any] = {"arch": "cpu", "threads": 1}
 DEFAULT_LOG_SNAPSHOTS = 10
 #: Length of the parameter hash in a run id (hex digits, 40 bits).
 HASH_DIGITS = 10
+#: Longest readable part of a run id (it names a directory).
+MAX_LABEL = 200
 
 
 @dataclass(frozen=True)
@@ -309,4 +311,6 @@ def run_id(p: Params, coords: dict[str, Any]) -> str:
     ever skip a run whose parameters are exactly the ones asked for.
     """
     label = format_coords(coords) if coords else "run"
+    if len(label) > MAX_LABEL:  # file names stop at 255 bytes; the hash keeps ids unique
+        label = label[:MAX_LABEL]
     return f"{label}-{params_hash(p)}"

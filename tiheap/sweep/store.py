@@ -134,14 +134,14 @@ def init_store(path: str | Path, spec_dict: dict[str, Any], axes: Mapping[str, I
 
 def _check_compatible(path: Path, old: dict, new: dict) -> None:
     hint = "; use another --store for a different sweep"
+    if list(old["axes"]) != list(new["axes"]):
+        raise UserError(f"store {path} holds a sweep over axes {list(old['axes'])}, "
+                        f"not {list(new['axes'])}{hint}")
     if old["base_params"] != _jsonable(new["base_params"]):
         diff = sorted(k for k in set(old["base_params"]) | set(new["base_params"])
                       if old["base_params"].get(k) != new["base_params"].get(k))
         raise UserError(f"store {path} holds a sweep with other base parameters "
                         f"({', '.join(diff)} differ){hint}")
-    if list(old["axes"]) != list(new["axes"]):
-        raise UserError(f"store {path} holds a sweep over axes {list(old['axes'])}, "
-                        f"not {list(new['axes'])}{hint}")
     if old["spec"].get("snapshots") != new["spec"].get("snapshots"):
         raise UserError(f"store {path} holds snapshots {old['spec'].get('snapshots')}, "
                         f"not {new['spec'].get('snapshots')}{hint}")

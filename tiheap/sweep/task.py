@@ -88,7 +88,10 @@ def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
     snaps = _Snapshots(snapshot_ks)
     with Simulation(params, [snaps]) as sim:
         records = sim.run()
-    series = {c: np.asarray([getattr(r, c) for r in records]) for c in SERIES_COLUMNS}
+    # Per-shake wall time is kept too (not reproducible, but it is what a
+    # performance look at a sweep needs), whether or not it is a series column.
+    cols = list(SERIES_COLUMNS) + (["wall_s"] if "wall_s" not in SERIES_COLUMNS else [])
+    series = {c: np.asarray([getattr(r, c) for r in records]) for c in cols}
     L = params.L
     frames = np.stack(snaps.frames) if snaps.frames else np.zeros((0, L, L), np.float32)
     wall = time.perf_counter() - t0

@@ -1,0 +1,1 @@
+"""Experiments: the standard figures and the sweeps behind them."""
