@@ -240,23 +240,30 @@ def load_config(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
     output's params.toml is itself a valid config.
     """
     path = Path(path)
+    data = read_toml(path, "config file")
+    return split_config(data, source=str(path))
+
+
+def read_toml(path: str | Path, what: str = "file") -> dict[str, Any]:
+    """Parse a TOML file; every way it can fail is a one-line ParameterError
+    that names `what` it is (e.g. "config file", "sweep file")."""
+    path = Path(path)
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
-        raise ParameterError(f"config file {path} does not exist") from None
+        raise ParameterError(f"{what} {path} does not exist") from None
     except IsADirectoryError:
-        raise ParameterError(f"config file {path} is a directory") from None
+        raise ParameterError(f"{what} {path} is a directory") from None
     except OSError as e:
-        raise ParameterError(f"cannot read config file {path}: {e.strerror}") from None
+        raise ParameterError(f"cannot read {what} {path}: {e.strerror}") from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
-        raise ParameterError(f"config file {path} is not UTF-8 text") from None
+        raise ParameterError(f"{what} {path} is not UTF-8 text") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ParameterError(f"config file {path} is not valid TOML: {e}") from None
-    return split_config(data, source=str(path))
+        raise ParameterError(f"{what} {path} is not valid TOML: {e}") from None
 
 
 def split_config(data: dict[str, Any], source: str = "config") -> tuple[dict, dict]:

@@ -19,22 +19,23 @@ def init_layer(s: ti.template(), seed: ti.u32, nbar: ti.f32, delta: ti.f32):
         x = rng.uniform01(rng.combine(k, ti.cast(i * L + j, ti.u32)))
         n = nbar * (1.0 + delta * (2.0 * x - 1.0))
         s.nq[i, j] = ti.cast(ti.floor(n * 65536.0 + 0.5), ti.i32)
-        s.h[i, j] = 0.0
-        s.u[i, j] = 0.0
-        s.flying[i, j] = ti.i8(0)
-        s.pending[i, j] = 0
-        s.nbounce[i, j] = 0
+        _at_rest(s, i, j)
 
 
 @ti.kernel
 def init_rest(s: ti.template()):
     """Every site at rest on the plate (the state between shakes)."""
     for i, j in s.nq:
-        s.h[i, j] = 0.0
-        s.u[i, j] = 0.0
-        s.flying[i, j] = ti.i8(0)
-        s.pending[i, j] = 0
-        s.nbounce[i, j] = 0
+        _at_rest(s, i, j)
+
+
+@ti.func
+def _at_rest(s: ti.template(), i: ti.i32, j: ti.i32):
+    s.h[i, j] = 0.0
+    s.u[i, j] = 0.0
+    s.flying[i, j] = ti.i8(0)
+    s.pending[i, j] = 0
+    s.nbounce[i, j] = 0
 
 
 @ti.kernel

@@ -31,13 +31,12 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ..errors import ParameterError, UserError
-from ..params import Params, names
+from ..params import Params, names, read_toml
 
 #: Top-level tables a sweep file may have.
 TABLES = ("base", "axes", "snapshots", "run")
@@ -145,20 +144,7 @@ class SweepSpec:
 def load_spec(path: str | Path) -> SweepSpec:
     """Read and validate a sweep TOML file; bad input is a one-line `UserError`."""
     path = Path(path)
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise UserError(f"sweep file {path} does not exist") from None
-    except IsADirectoryError:
-        raise UserError(f"sweep file {path} is a directory") from None
-    except UnicodeDecodeError:
-        raise UserError(f"sweep file {path} is not UTF-8 text") from None
-    except OSError as e:
-        raise UserError(f"cannot read sweep file {path}: {e.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise UserError(f"sweep file {path} is not valid TOML: {e}") from None
+    data = read_toml(path, "sweep file")
     return parse_spec(data, path)
 
 
