@@ -39,7 +39,7 @@ class ShakeRecord:
     flight_time: float  # time from launch to the last settling (U0/g)
     flight_steps: int  # RK4 steps taken until every site settled
     bounces: int  # rebounds that redistributed mass, launch included
-    hops: int  # packets that left their site
+    hops: int  # packets displaced by >= 1 lattice spacing (a full wrap home counts)
     sweeps: int  # avalanche sweeps until the cutoff was met
     rmax_max: float  # largest hop range met (lattice units)
     wall_s: float  # wall-clock seconds for this shake
