@@ -125,6 +125,31 @@ def build_parser() -> argparse.ArgumentParser:
     from .sweep.command import add_sweep_parser
 
     add_sweep_parser(sub)
+
+    an = sub.add_parser("analyze", help="stage fits of a sweep store or a run directory",
+                        description="Fit k0, z and ks (bootstrap errors over seeds) for every "
+                        "combination of the non-seed axes, the spread of log10 k0, and across "
+                        "gamma z(gamma), log10 k0 vs log10 gamma and gamma_c; print a table "
+                        "and write analysis.json into STORE. Needs no Taichi.")
+    an.add_argument("store", type=Path, help="a sweep store (zarr directory) or a run directory")
+    an.add_argument("--json", type=Path, default=None, metavar="FILE",
+                    help="write the results here (default: STORE/analysis.json)")
+    an.add_argument("--boot", type=_number(int), default=200, metavar="N",
+                    help="bootstrap resamples over seeds (default: 200)")
+
+    mv = sub.add_parser("movie", help="movies of a sweep's (or a run's) density snapshots",
+                        description="One movie per run under STORE/movies/, or with --montage "
+                        "one movie of a grid of runs (rows gamma, columns seed, one colour "
+                        "scale). A run directory gives the movie of its snapshots/.")
+    mv.add_argument("store", type=Path, help="a sweep store (zarr directory) or a run directory")
+    mv.add_argument("--montage", action="store_true", help="one movie of all runs side by side")
+    mv.add_argument("--out", type=Path, default=None, metavar="FILE",
+                    help="the movie file (a folder for per-run movies; default: under "
+                    "STORE/movies/)")
+    mv.add_argument("--format", dest="movie_format", choices=["gif", "mp4"], default=None,
+                    help="movie format (default: the suffix of --out, else mp4)")
+    mv.add_argument("--fps", type=_number(float), default=None, metavar="F",
+                    help="frames per second (default: 4 for a sweep, 8 for a run)")
     return ap
 
 
@@ -178,6 +203,17 @@ def main(argv: list[str] | None = None) -> int:
     from .job import GuardTripped
 
     try:
+        if args.command == "analyze":
+            from .experiments.analyze import analyze_command
+
+            if args.boot < 0:
+                raise UserError("--boot must be >= 0")
+            return analyze_command(args.store, json_path=args.json, n_boot=args.boot)
+        if args.command == "movie":
+            from .output.montage import movie_command
+
+            return movie_command(args.store, montage=args.montage, out=args.out,
+                                 fmt=args.movie_format, fps=args.fps)
         if args.command == "sweep":
             from .sweep.command import sweep_command
 

@@ -187,8 +187,8 @@ def _morphology(ctx: _Ctx) -> None:
 
 
 def _coarsening(ctx: _Ctx) -> None:
-    from ..analysis import ensemble_fit, linear_fit, onset_spread_by_gamma
-    from ..analysis.predictability import critical_gamma
+    from ..analysis import ensemble_fit, onset_spread_by_gamma
+    from .analyze import gamma_trends
 
     sz = ctx.sizes
     ds = ctx.sweep("coarsening", {"L": sz.coarse_L, "shakes": sz.coarse_shakes},
@@ -206,22 +206,10 @@ def _coarsening(ctx: _Ctx) -> None:
     spread = onset_spread_by_gamma(np.array(gammas), runs_by_gamma)
     res = {"L": sz.coarse_L, "shakes": sz.coarse_shakes, "seeds": sz.coarse_seeds,
            "gammas": gammas, "fits": per_gamma, "spread": _jsonable(spread)}
-    # z(gamma) and log10 k0 vs log10 gamma over the gammas where the ensemble grew.
-    zs = [(g, per_gamma[f"{g:g}"]) for g in gammas]
-    zg = [(g, f["z"], f.get("z_se")) for g, f in zs if _finite(f.get("z"))]
-    if len(zg) >= 2:
-        lf = linear_fit(np.array([a for a, _, _ in zg]), np.array([b for _, b, _ in zg]))
-        res["z_fit"] = _jsonable(lf)
-    kg = [(g, f["k0"]) for g, f in zs if _finite(f.get("k0"))]
-    if len(kg) >= 2:
-        lf = linear_fit(np.log10([a for a, _ in kg]), np.log10([b for _, b in kg]))
-        res["log10k0_fit"] = _jsonable(lf)
-    std = np.asarray(spread["std_log10_k0"], float)
-    res["gamma_c"] = float(critical_gamma(np.array(spread["gamma"], float), std,
-                                          SPREAD_THRESHOLD))
-    res["gamma_c_criterion"] = (f"smallest gamma above which std(log10 k0) across seeds "
-                                f"stays > {SPREAD_THRESHOLD} dex (NaN: not reached in the "
-                                f"gammas sampled)")
+    # z(gamma), log10 k0 vs log10 gamma and gamma_c (shared with `tiheap analyze`);
+    # gammas are sorted (open_sweep), as spread is.
+    res.update(gamma_trends(gammas, [per_gamma[f"{g:g}"] for g in gammas],
+                            spread["std_log10_k0"]))
     res["V"] = V.tolist()
     res["k"] = k.tolist()
     ctx.report.results["coarsening"] = res
