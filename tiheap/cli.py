@@ -172,6 +172,11 @@ def _params_and_options(args: argparse.Namespace):
         if v is not None:
             run[key] = v
     params = Params.from_dict(model)
+    for key, kind, what in (("out", str, "a directory path"), ("quiet", bool, "true or false"),
+                            ("movie", str, "gif, mp4 or none"), ("arch", str, "an arch name")):
+        v = run.get(key)
+        if v is not None and not isinstance(v, kind | Path) or (key == "out" and v == ""):
+            raise UserError(f"{key} must be {what}, got {v!r}"[:200])
     opts = RunOptions(
         arch=str(run.get("arch", "cpu")),
         threads=run.get("threads"),

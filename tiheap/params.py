@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
+import sys
 import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -37,7 +39,8 @@ N_SITE_MAX = (2**31 - 1) / QUANTA_PER_GRAIN
 
 def xi_from_grain_diameter(d_mm: float) -> float:
     """Hop-range scale in lattice units for grains of diameter `d_mm` (mm)."""
-    if not (isinstance(d_mm, int | float) and math.isfinite(d_mm) and d_mm > 0):
+    if isinstance(d_mm, bool) or not (isinstance(d_mm, int | float) and math.isfinite(d_mm)
+                                      and d_mm > 0):
         raise ParameterError(f"grain diameter must be a positive number of mm, got {d_mm!r}")
     return XI_PHYSICAL_MM / float(d_mm)
 
@@ -118,7 +121,8 @@ class Params:
     @property
     def rmax_launch_max(self) -> float:
         """Largest hop range any launch can produce (at n -> 0)."""
-        return self.xi * (self.gamma * self.n0sq / self.n1sq) ** 2
+        a = self.gamma * self.n0sq / self.n1sq
+        return self.xi * a * a  # a * a overflows to inf (then refused), ** 2 would raise
 
     # ---- (de)serialisation ---------------------------------------------
     def replace(self, **changes: Any) -> Params:
@@ -154,32 +158,45 @@ _INT_FIELDS = {"L", "shakes", "seed", "max_sweeps"}
 
 def _unknown_message(unknown: set[str]) -> str:
     return (
-        f"unknown parameter(s) {', '.join(sorted(unknown))}; "
+        f"unknown parameter(s) {', '.join(sorted(_show(u) for u in unknown))}; "
         f"known: {', '.join(names())}"
     )
 
 
-def _check_type(name: str, value: Any) -> None:
+def _show(v: Any) -> str:
+    """A value for a one-line message: repr folded to one line, at most 80 chars."""
+    text = " ".join(repr(v).split())
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _normalise(name: str, value: Any) -> int | float:
+    """The value as a plain int or float, or a one-line ParameterError.
+
+    Floats given as ints (gamma = 7 in TOML) or as NumPy scalars become plain
+    floats, so outputs and comparisons do not depend on how they were written.
+    """
     if isinstance(value, bool):
         raise ParameterError(f"{name} must be a number, got a boolean ({value})")
     if name in _INT_FIELDS:
-        if not isinstance(value, int):
-            raise ParameterError(f"{name} must be an integer, got {value!r}")
-    elif not isinstance(value, int | float):
-        raise ParameterError(f"{name} must be a number, got {value!r}")
-    elif not math.isfinite(value):
-        raise ParameterError(f"{name} must be finite, got {value}")
+        if not isinstance(value, numbers.Integral):
+            raise ParameterError(f"{name} must be an integer, got {_show(value)}")
+        return int(value)
+    if not isinstance(value, numbers.Real):
+        raise ParameterError(f"{name} must be a number, got {_show(value)}")
+    try:
+        x = float(value)
+    except (OverflowError, ValueError, TypeError):
+        raise ParameterError(f"{name} is too large to be a number, got {_show(value)}") from None
+    if not math.isfinite(x):
+        raise ParameterError(f"{name} must be finite, got {_show(value)}")
+    if x != 0.0 and abs(x) < sys.float_info.min:
+        raise ParameterError(f"{name} = {x!r} is subnormal (too close to 0 to be kept exactly)")
+    return x
 
 
 def _validate(p: Params) -> None:
     for f in fields(p):
-        _check_type(f.name, getattr(p, f.name))
-    # Floats given as ints (e.g. gamma = 7 in TOML) are stored as floats so
-    # that outputs and comparisons do not depend on how the user wrote them.
-    for f in fields(p):
-        v = getattr(p, f.name)
-        if f.name not in _INT_FIELDS and isinstance(v, int):
-            object.__setattr__(p, f.name, float(v))
+        object.__setattr__(p, f.name, _normalise(f.name, getattr(p, f.name)))
 
     def need(cond: bool, msg: str) -> None:
         if not cond:
@@ -197,8 +214,8 @@ def _validate(p: Params) -> None:
     need(p.xi > 0, f"xi (hop-range scale, lattice units) must be > 0, got {p.xi}")
     need(p.nu >= 0, f"nu (lateral coupling) must be >= 0, got {p.nu}")
     need(p.eta > 0, f"eta (avalanche rate) must be > 0, got {p.eta}")
-    need(0 < p.theta_c < math.pi / 2, f"theta_c (angle of repose, radians) must be in "
-         f"(0, pi/2), got {p.theta_c}")
+    need(1e-3 <= p.theta_c <= math.pi / 2 - 1e-3, f"theta_c (angle of repose, radians) must "
+         f"be in [0.001, pi/2 - 0.001], got {p.theta_c}")
     need(p.cutoff >= 1e-3, f"cutoff must be >= 0.001 (finer cutoffs fall below the "
          f"mass quantum of the fixed-point density), got {p.cutoff}")
     need(p.cutoff <= 1.0, f"cutoff must be <= 1, got {p.cutoff}")
@@ -217,6 +234,8 @@ def _validate(p: Params) -> None:
          f"a stable avalanche sweep, got {p.eta * p.avalanche_dt:g}")
     need(p.max_sweeps >= 1, f"max_sweeps must be >= 1, got {p.max_sweeps}")
     need(p.max_flight_time > 0, f"max_flight_time must be > 0, got {p.max_flight_time}")
+    need(p.max_flight_time / p.dt <= 1e9, f"max_flight_time/dt must be <= 1e9 steps, got "
+         f"{p.max_flight_time / p.dt:.3g}")
     need(p.rmax_launch_max < 1e8, f"the hop range xi (alpha gamma)^2 reaches "
          f"{p.rmax_launch_max:.3g} lattice sites; it must stay below 1e8 (gamma too large)")
     need(p.nbar * (1 + p.delta) < 0.5 * N_SITE_MAX, f"nbar is too large for the fixed-point "
@@ -264,6 +283,8 @@ def read_toml(path: str | Path, what: str = "file") -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ParameterError(f"{what} {path} is not valid TOML: {e}") from None
+    except RecursionError:
+        raise ParameterError(f"{what} {path} is not valid TOML: nested too deeply") from None
 
 
 def split_config(data: dict[str, Any], source: str = "config") -> tuple[dict, dict]:
@@ -276,14 +297,15 @@ def split_config(data: dict[str, Any], source: str = "config") -> tuple[dict, di
                 if rk in RUN_OPTIONS:
                     run[rk] = rv
                 elif rk not in PROVENANCE:
-                    raise ParameterError(f"{source}: unknown key run.{rk}; known run options: "
+                    name = rk if rk.isprintable() else _show(rk)
+                    raise ParameterError(f"{source}: unknown key run.{name}; known run options: "
                                          f"{', '.join(RUN_OPTIONS)}")
         elif key in known:
             model[key] = value
         elif key in RUN_OPTIONS:
             run[key] = value
         else:
-            raise ParameterError(f"{source}: unknown key {key!r}; known: "
+            raise ParameterError(f"{source}: unknown key {_show(key)}; known: "
                                  f"{', '.join(names() + list(RUN_OPTIONS))}")
     return model, run
 
@@ -310,5 +332,12 @@ def _toml_value(v: Any) -> str:
         return str(v)
     if isinstance(v, float):
         return repr(v)  # repr round-trips a float exactly
-    s = str(v).replace("\\", "\\\\").replace('"', '\\"')
-    return f'"{s}"'
+    out = []
+    for ch in str(v):
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04x}")  # control characters are not allowed raw
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'

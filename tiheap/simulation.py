@@ -176,9 +176,19 @@ class Simulation:
             self.error = e  # writers see it in finish() (e.g. no final.npz of a bad state)
             raise
         finally:
-            for cb in self.callbacks:
-                cb.finish(self)
+            self._finish_all()
         return self.records
+
+    def _finish_all(self) -> None:
+        """Call every callback's finish, even when one of them fails."""
+        first: BaseException | None = None
+        for cb in self.callbacks:
+            try:
+                cb.finish(self)
+            except BaseException as e:  # noqa: BLE001 - re-raised below
+                first = first or e
+        if first is not None and self.error is None:
+            raise first
 
     def shake(self) -> ShakeRecord:
         """One whole shake: launch, flight and bounces until all settle, avalanche."""

@@ -17,7 +17,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import numpy as np
 from ..errors import UserError
 from ..params import Params, to_toml
 from ..simulation import Callback, ShakeRecord, Simulation
+from .files import atomic_write
 
 FORMAT = 1
 POINTER = "CURRENT.json"
@@ -55,20 +55,7 @@ def _digest(nq: np.ndarray, k: int, params_toml: str, version: str, arch: str) -
 
 
 def _fsync_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    try:
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:
-        pass  # directory fsync is not available everywhere
+    atomic_write(path, data, fsync=True)
 
 
 def write(directory: Path, sim: Simulation, arch: str) -> Path:
@@ -134,9 +121,13 @@ def load(path: Path) -> Checkpoint:
         raise CheckpointError(f"checkpoint {path} fails its checksum (corrupt)")
     import tomllib
 
-    model, _ = split_config(tomllib.loads(ptoml), source=str(path))
-    return Checkpoint(k=k, nq=nq, params=Params.from_dict(model), version=version, arch=arch,
-                      path=Path(path))
+    try:
+        model, _ = split_config(tomllib.loads(ptoml), source=str(path))
+        params = Params.from_dict(model)
+    except tomllib.TOMLDecodeError as e:
+        raise CheckpointError(f"checkpoint {path} holds parameters that are not valid TOML: "
+                              f"{e}") from None
+    return Checkpoint(k=k, nq=nq, params=params, version=version, arch=arch, path=Path(path))
 
 
 def load_current(directory: Path) -> Checkpoint:

@@ -125,5 +125,9 @@ def write_png(path: str | os.PathLike[str], img: np.ndarray) -> Path:
         raise ValueError(f"img must be uint8, got dtype {a.dtype}")
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    iio.imwrite(p, np.ascontiguousarray(a), extension=".png")
-    return p
+    # Encode in memory, then write all or nothing: a failing disk leaves no
+    # truncated PNG (and no second traceback from the encoder's destructor).
+    data = iio.imwrite("<bytes>", np.ascontiguousarray(a), extension=".png")
+    from .files import atomic_write
+
+    return atomic_write(p, data)

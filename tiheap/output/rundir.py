@@ -67,6 +67,6 @@ def write_params(out: Path, p: Params, run: dict) -> Path:
     meta["tiheap_version"] = __version__
     meta["git_revision"] = git_revision() or "unknown"
     meta["created"] = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
-    path = out / "params.toml"
-    path.write_text(to_toml(p, meta))
-    return path
+    from .files import atomic_write
+
+    return atomic_write(out / "params.toml", to_toml(p, meta).encode())

@@ -9,11 +9,14 @@ computed.
 from __future__ import annotations
 
 import csv
+import io
+import re
 from pathlib import Path
 
 import numpy as np
 
 from ..simulation import SERIES_COLUMNS, Callback, ShakeRecord, Simulation
+from .files import atomic_write, npy_bytes
 from .frames import render_frame, write_png
 from .movie import MovieWriter
 
@@ -128,14 +131,17 @@ class FrameWriter(Callback):
     def __call__(self, sim: Simulation, record: ShakeRecord) -> None:
         if self.resume_at is not None and record.k <= self.resume_at:
             return
-        path = self.snapshot_dir / f"n_{record.k:05d}.npy"
-        tmp = path.with_name(path.stem + ".tmp.npy")
-        np.save(tmp, downsample(sim.density()))
-        tmp.replace(path)
+        atomic_write(self.snapshot_dir / f"n_{record.k:05d}.npy",
+                     npy_bytes(downsample(sim.density())))
 
     def finish(self, sim: Simulation) -> None:
+        if isinstance(sim.error, OSError):
+            return  # the disk failed: rendering would fail the same way
         self.written = render_run(self.snapshot_dir, self.frame_dir, sim.params,
                                   self.movie, self.movie_path, self.fps)
+
+
+_SNAPSHOT_NAME = re.compile(r"n_\d{5,}\.npy")
 
 
 def _k_of(path: Path) -> int:
@@ -145,7 +151,8 @@ def _k_of(path: Path) -> int:
 def render_run(snapshot_dir: Path, frame_dir: Path, params, movie: str = "gif",
                movie_path: Path | None = None, fps: float = 8.0) -> list[Path]:
     """Render every snapshot of a run to PNG (one colour scale) and a movie."""
-    snaps = sorted(Path(snapshot_dir).glob("n_*.npy"), key=_k_of)
+    snaps = sorted((p for p in Path(snapshot_dir).glob("n_*.npy")
+                    if _SNAPSHOT_NAME.fullmatch(p.name)), key=_k_of)
     if not snaps:
         return []
     arrays = [np.load(p) for p in snaps]
@@ -188,7 +195,7 @@ class FinalStateWriter(Callback):
         if isinstance(sim.error, SimulationGuardError):
             return  # the state is unphysical; the job saves the last good one instead
         a = sim.arrays()
-        tmp = self.path.with_suffix(".tmp.npz")
-        np.savez_compressed(tmp, n=a["n"], h=a["h"], u=a["u"], k=np.int64(sim.k),
+        buf = io.BytesIO()
+        np.savez_compressed(buf, n=a["n"], h=a["h"], u=a["u"], k=np.int64(sim.k),
                             nq=sim.state.nq.to_numpy())
-        tmp.replace(self.path)
+        atomic_write(self.path, buf.getvalue())
