@@ -19,7 +19,7 @@ from tiheap.params import Params
 from tiheap.simulation import Callback, Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
-RUN = ["--L", "24", "--shakes", "14", "--gamma", "9", "--seed", "5", "--movie", "none",
+RUN = ["--L", "24", "--shakes", "40", "--gamma", "9", "--seed", "5", "--movie", "none",
        "--quiet"]
 
 
@@ -61,7 +61,7 @@ def assert_same_run(a: Path, b: Path) -> None:
     for name in snaps:
         assert np.array_equal(np.load(a / "snapshots" / name), np.load(b / "snapshots" / name))
     ta = [ln.split(",")[0] for ln in (a / "timing.csv").read_text().splitlines()]
-    assert ta == ["k", *map(str, range(15))], "timing rows duplicated or missing"
+    assert ta == ["k", *map(str, range(41))], "timing rows duplicated or missing"
 
 
 @pytest.mark.parametrize("trial", range(2))
@@ -77,7 +77,7 @@ def test_sigkill_and_resume_is_bit_identical(tmp_path, reference_run, trial):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     k_killed = current_k(out)
-    assert 4 <= k_killed < 14
+    assert 4 <= k_killed < 40
     r = run("resume", str(out), "--threads", "1")
     assert r.returncode == 0, r.stderr
     assert_same_run(out, reference_run)
@@ -85,9 +85,9 @@ def test_sigkill_and_resume_is_bit_identical(tmp_path, reference_run, trial):
 
 def test_resume_extends_a_finished_run(tmp_path, reference_run):
     out = tmp_path / "run"
-    r = run(*[a if a != "14" else "9" for a in RUN], "--checkpoint-every", "3", "--out", str(out))
+    r = run(*[a if a != "40" else "25" for a in RUN], "--checkpoint-every", "3", "--out", str(out))
     assert r.returncode == 0, r.stderr
-    r = run("resume", str(out), "--shakes", "14")
+    r = run("resume", str(out), "--shakes", "40")
     assert r.returncode == 0, r.stderr
     assert np.array_equal(np.load(out / "final.npz")["nq"],
                           np.load(reference_run / "final.npz")["nq"])
