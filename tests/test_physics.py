@@ -14,6 +14,7 @@ import reference as ref
 import taichi as ti
 from conftest import THREADS, record_dicts, run_worker, small_params
 
+from tiheap import simulation
 from tiheap.kernels import avalanche, hop, lattice
 from tiheap.params import QUANTA_PER_GRAIN as Q
 from tiheap.simulation import SWEEP_PAIRS_PER_CHECK, Simulation
@@ -106,18 +107,9 @@ def test_mass_conservation_many_shakes():
 
 
 def relax(state, p, pairs_per_check: int = SWEEP_PAIRS_PER_CHECK, each_pair=None) -> int:
-    """The avalanche loop of Simulation.shake with a chosen check interval."""
-    avalanche.reset(state)
-    stop2 = p.slope_stop**2
-    edt = p.eta * p.avalanche_dt
-    while True:
-        for _ in range(pairs_per_check):
-            avalanche.sweep_pair(state, p.slope_c, stop2, p.beta, edt)
-            if each_pair is not None:
-                each_pair(state.nq.to_numpy())
-        if state.active[None] == 0:
-            return int(state.sweeps[None])
-        assert state.sweeps[None] < 200000
+    """Simulation's avalanche loop with a chosen check interval."""
+    hook = None if each_pair is None else (lambda st: each_pair(st.nq.to_numpy()))
+    return simulation.relax(state, p, pairs_per_check, on_pair=hook)
 
 
 def _column(L: int) -> np.ndarray:

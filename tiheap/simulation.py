@@ -81,6 +81,35 @@ class Callback:
         return k % self.every == 0 or k == last
 
 
+def relax(state, params: Params, pairs_per_check: int = SWEEP_PAIRS_PER_CHECK,
+          on_pair=None, shake: int | None = None) -> int:
+    """Avalanche relaxation of `state` until every face slope is within the
+    cutoff; returns the number of sweeps that changed something.
+
+    Convergence is read back every `pairs_per_check` sweep pairs; sweeps after
+    convergence are exact no-ops, so the result does not depend on it.
+    `on_pair(state)`, if given, is called after every sweep pair.
+    """
+    from .kernels import avalanche
+
+    p = params
+    avalanche.reset(state)
+    stop2 = p.slope_stop**2
+    edt = p.eta * p.avalanche_dt
+    while True:
+        for _ in range(pairs_per_check):
+            avalanche.sweep_pair(state, p.slope_c, stop2, p.beta, edt)
+            if on_pair is not None:
+                on_pair(state)
+        if state.active[None] == 0:
+            return int(state.sweeps[None])
+        if state.sweeps[None] >= p.max_sweeps:
+            where = f"shake {shake}: " if shake is not None else ""
+            raise SimulationGuardError(
+                f"{where}avalanche not converged after {state.sweeps[None]} sweeps "
+                f"(max_sweeps); steepest slopes remain above the cutoff")
+
+
 class Simulation:
     """A run: parameters, lattice state, shake counter and attached callbacks.
 
@@ -192,7 +221,7 @@ class Simulation:
 
     def shake(self) -> ShakeRecord:
         """One whole shake: launch, flight and bounces until all settle, avalanche."""
-        from .kernels import avalanche, flight, observe
+        from .kernels import flight, observe
 
         p, s = self.params, self.state
         t0 = time.perf_counter()
@@ -213,18 +242,7 @@ class Simulation:
             step += STEPS_PER_LAUNCH
         steps_taken = int(s.steps_needed[None])
         t_flight = self._lap("flight", t_launch)
-        avalanche.reset(s)
-        stop2 = p.slope_stop**2
-        edt = p.eta * p.avalanche_dt
-        while True:
-            for _ in range(SWEEP_PAIRS_PER_CHECK):
-                avalanche.sweep_pair(s, p.slope_c, stop2, p.beta, edt)
-            if s.active[None] == 0:
-                break
-            if s.sweeps[None] >= p.max_sweeps:
-                raise SimulationGuardError(
-                    f"shake {k}: avalanche not converged after {s.sweeps[None]} sweeps "
-                    f"(max_sweeps); steepest slopes remain above the cutoff")
+        relax(s, p, shake=k)
         t_aval = self._lap("avalanche", t_flight)
         self.k = k
         rec = self._observe(k, steps_taken, wall=time.perf_counter() - t0)
