@@ -41,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     defaults = Params()
     ap = _Parser(prog="tiheap", description="Simulate a vertically shaken granular layer "
                  "(continuum sheet + grain hopping) on Taichi.",
+                 epilog="Without a command, run is assumed: `python -m tiheap --arch cpu` runs "
+                 "the default simulation. `python -m tiheap COMMAND --help` lists a command's "
+                 "options with units and defaults.",
                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     sub = ap.add_subparsers(dest="command", parser_class=_Parser)
     run = sub.add_parser("run", help="run one simulation (the default command)",
