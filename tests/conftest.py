@@ -4,8 +4,6 @@ Taichi can be initialised only once per process; whatever needs another
 thread count runs tests/sim_worker.py in a subprocess (see `run_worker`).
 """
 
-from __future__ import annotations
-
 import json
 import subprocess
 import sys
@@ -13,8 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import taichi as ti
 
 import tiheap.backend
+from tiheap.kernels import lattice
 from tiheap.params import Params
 
 #: Thread count of the test process itself.
@@ -82,3 +82,11 @@ def pooled_state():
     yield get
     for s in taken:
         _state.release(s)
+
+
+@ti.kernel
+def laplacian_kernel(f: ti.template(), out: ti.template()):
+    """out = the kernels' lattice Laplacian of f (for tests of the coupling term)."""
+    L = f.shape[0]
+    for i, j in f:
+        out[i, j] = lattice.laplacian(f, i, j, L)

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import reference as ref
 import taichi as ti
-from conftest import THREADS, record_dicts, run_worker, small_params
+from conftest import THREADS, laplacian_kernel, record_dicts, run_worker, small_params
 
 from tiheap import simulation
-from tiheap.kernels import avalanche, hop, lattice
+from tiheap.kernels import avalanche, hop
 from tiheap.params import QUANTA_PER_GRAIN as Q
 from tiheap.simulation import SWEEP_PAIRS_PER_CHECK, Simulation
 
@@ -434,13 +434,6 @@ def test_flight_time_ballistic(delta):
         assert math.isclose(want, 2 * p.alpha(nbar) * p.gamma)
 
 
-@ti.kernel
-def _lap_kernel(f: ti.template(), out: ti.template()):
-    L = f.shape[0]
-    for i, j in f:
-        out[i, j] = lattice.laplacian(f, i, j, L)
-
-
 @pytest.mark.parametrize("L", [7, 16])
 def test_coupling_sums_to_zero(L):
     """sum_i Lap(u)_i = 0 on the torus: exactly for integer-valued u (no
@@ -451,7 +444,7 @@ def test_coupling_sums_to_zero(L):
     out = ti.field(ti.f32, (L, L))
     ints = gen.integers(-1000, 1000, (L, L)).astype(np.float32)
     f.from_numpy(ints)
-    _lap_kernel(f, out)
+    laplacian_kernel(f, out)
     lap = out.to_numpy().astype(np.float64)
     assert lap.sum() == 0.0
     assert np.abs(lap).max() > 0
@@ -461,7 +454,7 @@ def test_coupling_sums_to_zero(L):
     assert lap[i, j] == want
     u = gen.uniform(-3.0, 3.0, (L, L)).astype(np.float32)
     f.from_numpy(u)
-    _lap_kernel(f, out)
+    laplacian_kernel(f, out)
     lap = out.to_numpy().astype(np.float64)
     bound = L * L * 5 * 2.0**-24 * 8 * np.abs(u).max()
     assert abs(lap.sum()) <= bound

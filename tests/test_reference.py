@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 import reference as ref
 import taichi as ti
-from conftest import small_params
+from conftest import laplacian_kernel, small_params
 
-from tiheap.kernels import avalanche, flight, hop, lattice, observe, rng
+from tiheap.kernels import avalanche, flight, hop, observe, rng
 from tiheap.simulation import STEPS_PER_LAUNCH, Simulation
 
 
@@ -98,13 +98,6 @@ def test_initial_layer_bitwise(L, nbar, delta, seed, pooled_state):
 # ---- Laplacian ------------------------------------------------------------------
 
 
-@ti.kernel
-def _lap_kernel(f: ti.template(), out: ti.template()):
-    L = f.shape[0]
-    for i, j in f:
-        out[i, j] = lattice.laplacian(f, i, j, L)
-
-
 @pytest.mark.parametrize("L", [5, 16])
 def test_laplacian_bitwise(L):
     gen = np.random.default_rng(L)
@@ -112,7 +105,7 @@ def test_laplacian_bitwise(L):
     out = ti.field(ti.f32, (L, L))
     u = (gen.standard_normal((L, L)) * 3).astype(np.float32)
     f.from_numpy(u)
-    _lap_kernel(f, out)
+    laplacian_kernel(f, out)
     got = out.to_numpy()
     want = ref.laplacian(u)
     assert np.array_equal(got.view(np.uint32), want.view(np.uint32))

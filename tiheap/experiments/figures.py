@@ -111,37 +111,38 @@ def fig3_coarsening(out: Path, c: dict) -> Path:
 
 
 def fig4_growth_exponent(out: Path, c: dict) -> Path:
-    plt = _plt()
-    g = np.array(c["gammas"])
-    z = np.array([c["fits"][f"{x:g}"]["z"] for x in g], float)
-    ze = np.array([c["fits"][f"{x:g}"]["z_se"] for x in g], float)
-    fig, ax = plt.subplots(figsize=(5.5, 4.2))
-    ax.errorbar(g, z, yerr=ze, fmt="o", capsize=3, label="z (ensemble fit)")
     zf = c.get("z_fit")
-    if zf:
-        x = np.array([g.min(), g.max()])
-        ax.plot(x, zf["intercept"] + zf["slope"] * x, "-",
-                label=f"z = {zf['slope']:.3f} gamma + {zf['intercept']:.2f} (R^2 {zf['r2']:.2f})")
-    ax.set(xlabel="gamma", ylabel="growth exponent z (V ~ k^z)", title="Growth exponent")
-    ax.legend(fontsize=8)
-    return _save(fig, out / "fig4_growth_exponent.png")
+    label = (f"z = {zf['slope']:.3f} gamma + {zf['intercept']:.2f} (R^2 {zf['r2']:.2f})"
+             if zf else "")
+    return _points_and_fit(out / "fig4_growth_exponent.png", c, "z", lambda g: g, zf, label,
+                           "z (ensemble fit)", xlabel="gamma",
+                           ylabel="growth exponent z (V ~ k^z)", title="Growth exponent")
 
 
 def fig5_onset(out: Path, c: dict) -> Path:
+    kf = c.get("log10k0_fit")
+    label = f"slope {kf['slope']:.2f} +- {kf['slope_err']:.2f}" if kf else ""
+    return _points_and_fit(out / "fig5_onset.png", c, "log10_k0", np.log10, kf, label,
+                           "log10 k0 (ensemble fit)", xlabel="log10 gamma", ylabel="log10 k0",
+                           title="Onset time of coarsening")
+
+
+def _points_and_fit(path: Path, c: dict, name: str, xmap, fit: dict | None, fit_label: str,
+                    label: str, **axes) -> Path:
+    """The ensemble fit value `name` (with its bootstrap error) at each gamma,
+    against xmap(gamma), and the straight line `fit` through them."""
     plt = _plt()
     g = np.array(c["gammas"])
-    lk = np.array([c["fits"][f"{x:g}"]["log10_k0"] for x in g], float)
-    le = np.array([c["fits"][f"{x:g}"]["log10_k0_se"] for x in g], float)
+    y = np.array([c["fits"][f"{x:g}"][name] for x in g], float)
+    err = np.array([c["fits"][f"{x:g}"][f"{name}_se"] for x in g], float)
     fig, ax = plt.subplots(figsize=(5.5, 4.2))
-    ax.errorbar(np.log10(g), lk, yerr=le, fmt="o", capsize=3, label="log10 k0 (ensemble fit)")
-    kf = c.get("log10k0_fit")
-    if kf:
-        x = np.log10([g.min(), g.max()])
-        ax.plot(x, kf["intercept"] + kf["slope"] * x, "-",
-                label=f"slope {kf['slope']:.2f} +- {kf['slope_err']:.2f}")
-    ax.set(xlabel="log10 gamma", ylabel="log10 k0", title="Onset time of coarsening")
+    ax.errorbar(xmap(g), y, yerr=err, fmt="o", capsize=3, label=label)
+    if fit:
+        x = xmap(np.array([g.min(), g.max()]))
+        ax.plot(x, fit["intercept"] + fit["slope"] * x, "-", label=fit_label)
+    ax.set(**axes)
     ax.legend(fontsize=8)
-    return _save(fig, out / "fig5_onset.png")
+    return _save(fig, path)
 
 
 def fig6_predictability(out: Path, c: dict) -> Path:
