@@ -72,6 +72,7 @@ def bench_L(L: int, shakes: int, repeats: int) -> dict:
             recs = sim.run()
             wall = time.perf_counter() - t
             ph = dict(sim.phase_seconds)
+            bytes_per_site = sim.state.bytes_per_site()
         shake_recs = recs[1:]
         steps = sum(-(-r.flight_steps // STEPS_PER_LAUNCH) * STEPS_PER_LAUNCH
                     for r in shake_recs)  # steps executed, batches rounded up
@@ -104,14 +105,8 @@ def bench_L(L: int, shakes: int, repeats: int) -> dict:
         "avalanche_GBps": (sites * med["sweeps"] * AVALANCHE_BYTES_PER_SITE_SWEEP
                            / med["avalanche"] / 1e9) if med["avalanche"] else 0,
         "flight_and_launch_s_per_shake": flight_s / shakes,
-        "bytes_per_site": _bytes_per_site(),
+        "bytes_per_site": bytes_per_site,
     }
-
-
-def _bytes_per_site() -> int:
-    from .state import BYTES_PER_SITE
-
-    return BYTES_PER_SITE
 
 
 def reference_ratio(L: int, shakes: int) -> dict | None:

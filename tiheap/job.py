@@ -130,10 +130,10 @@ def resume_job(out: Path, opts: RunOptions, shakes: int | None = None,
     opts.movie = str(run.get("movie", opts.movie))
     opts.checkpoint_every = opts.checkpoint_every or int(run.get("checkpoint_every", 0)) or None
     every = int(run.get("frame_every") or auto_frame_every(params.shakes))
-    if ck.arch != (opts.arch if opts.arch != "gpu" else ck.arch):
-        print(f"tiheap: warning: checkpoint written on {ck.arch}, resuming on {opts.arch}: "
-              f"the continuation is statistically, not bitwise, the same", file=sys.stderr)
     arch = _start_arch(opts)
+    if ck.arch != arch.name:
+        print(f"tiheap: warning: checkpoint written on {ck.arch}, resuming on {arch.name}: "
+              f"the continuation is statistically, not bitwise, the same", file=sys.stderr)
     from .simulation import Simulation
 
     t0 = time.perf_counter()

@@ -13,9 +13,6 @@ import taichi as ti
 
 from .params import QUANTA_PER_GRAIN
 
-#: Bytes of Taichi memory per lattice site (all fields below).
-BYTES_PER_SITE = 4 * 11 + 1
-
 
 class State:
     """Fields of an L x L periodic lattice. Kernels receive it as a template."""
@@ -54,6 +51,13 @@ class State:
         self.rmax_max = ti.field(ti.f32, ())  # largest hop range this shake
         self.active = ti.field(ti.i32, ())  # faces steeper than the stop slope
         self.sweeps = ti.field(ti.i32, ())  # avalanche sweeps done this shake
+
+    def bytes_per_site(self) -> int:
+        """Bytes of Taichi memory per lattice site: the sum over the L x L fields."""
+        from taichi.lang.util import to_numpy_type
+
+        return sum(np.dtype(to_numpy_type(f.dtype)).itemsize for f in vars(self).values()
+                   if isinstance(f, ti.Field) and f.shape == (self.L, self.L))
 
     # ---- NumPy views ------------------------------------------------------
     def n_numpy(self) -> np.ndarray:
