@@ -14,7 +14,7 @@ import pytest
 import taichi as ti
 
 import tiheap.backend
-from tiheap.kernels import lattice
+from tiheap.kernels import hop, lattice
 from tiheap.params import Params
 
 #: Thread count of the test process itself.
@@ -86,7 +86,39 @@ def pooled_state():
 
 @ti.kernel
 def laplacian_kernel(f: ti.template(), out: ti.template()):
-    """out = the kernels' lattice Laplacian of f (for tests of the coupling term)."""
-    L = f.shape[0]
-    for i, j in f:
-        out[i, j] = lattice.laplacian(f, i, j, L)
+    """out = the kernels' lattice Laplacian of f, fields of shape (R, L, L)
+    (for tests of the coupling term)."""
+    L = f.shape[1]
+    for r, i, j in f:
+        out[r, i, j] = lattice.laplacian(f, r, i, j, L)
+
+
+def laplacian_of(u: np.ndarray) -> np.ndarray:
+    """The kernels' Laplacian of one (L, L) float32 array."""
+    f = ti.field(ti.f32, (1,) + u.shape)
+    out = ti.field(ti.f32, (1,) + u.shape)
+    f.from_numpy(np.asarray(u, np.float32)[None])
+    laplacian_kernel(f, out)
+    return out.to_numpy()[0]
+
+
+def put(field, a) -> None:
+    """Set replica 0 of a one-replica State's field from an array without the replica axis."""
+    field.from_numpy(np.asarray(a)[None])
+
+
+def set_replica(s, p: Params) -> None:
+    """Give a one-replica State the seed, gamma, nbar and delta of `p`."""
+    s.set_replicas([p.seed], [p.gamma], [p.nbar], [p.delta])
+
+
+@ti.kernel
+def _scatter_kernel(s: ti.template(), shake: ti.i32):
+    for r, i, j in s.nq:
+        hop.scatter_site(s, r, i, j, shake)
+
+
+def scatter_all(s, seed: int, shake: int) -> None:
+    """Redistribute every site's pending mass, as the kernels do after bounces."""
+    s.seed.from_numpy(np.full(s.R, seed, np.uint32))
+    _scatter_kernel(s, shake)

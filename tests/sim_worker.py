@@ -30,7 +30,7 @@ def main(path: str) -> None:
         d = r.as_dict()
         d.pop("wall_s")
         records.append(d)
-    np.savez(cfg["out"], nq=sim.state.nq.to_numpy(), records=np.array(json.dumps(records)),
+    np.savez(cfg["out"], nq=sim.quanta(), records=np.array(json.dumps(records)),
              threads=np.array(arch.threads))
 
 

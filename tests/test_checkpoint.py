@@ -16,7 +16,7 @@ import pytest
 
 from tiheap.errors import SimulationGuardError
 from tiheap.params import Params
-from tiheap.simulation import Callback, Simulation
+from tiheap.simulation import Callback, Simulation, observe_replicas
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = ["--L", "24", "--shakes", "40", "--gamma", "9", "--seed", "5", "--movie", "none",
@@ -154,7 +154,7 @@ class _Poison(Callback):
 
     def __call__(self, sim, record):
         if record.k == 2:
-            nq = sim.state.nq.to_numpy()
+            nq = sim.quanta()
             nq[3, 4] += 1
             sim.state.set_nq(nq)
 
@@ -171,9 +171,9 @@ def test_guard_stops_the_run_and_keeps_the_last_good_state():
 def test_guard_names_the_site_of_a_nan():
     with Simulation(Params(L=16, shakes=1)) as sim:
         sim.shake()
-        sim.state.h[3, 4] = float("nan")
+        sim.state.h[0, 3, 4] = float("nan")
         with pytest.raises(SimulationGuardError, match=r"site \(3, 4\)"):
-            sim._observe(1, 0, 0.0)
+            observe_replicas(sim.state, 1, np.array([sim.mass0]), None, 0.0)
 
 
 @pytest.mark.slow

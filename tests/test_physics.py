@@ -11,11 +11,10 @@ import math
 import numpy as np
 import pytest
 import reference as ref
-import taichi as ti
-from conftest import THREADS, laplacian_kernel, record_dicts, run_worker, small_params
+from conftest import THREADS, laplacian_of, put, record_dicts, run_worker, scatter_all, small_params
 
 from tiheap import simulation
-from tiheap.kernels import avalanche, hop
+from tiheap.kernels import avalanche
 from tiheap.params import QUANTA_PER_GRAIN as Q
 from tiheap.simulation import SWEEP_PAIRS_PER_CHECK, Simulation
 
@@ -80,14 +79,14 @@ def test_mass_conservation_many_shakes():
     face relaxed below the stop slope, and the records agree."""
     p = small_params(32, gamma=9.0, delta=0.5, seed=11)
     sim = Simulation(p)
-    nq0 = sim.state.nq.to_numpy().astype(np.int64)
+    nq0 = sim.quanta().astype(np.int64)
     m0 = int(nq0.sum())
     assert m0 > 0
     wrapped = False
     for _ in range(30):
         rec = sim.shake()
-        nq = sim.state.nq.to_numpy().astype(np.int64)
-        h, u = sim.state.h.to_numpy(), sim.state.u.to_numpy()
+        nq = sim.quanta().astype(np.int64)
+        h, u = sim.state.h.to_numpy()[0], sim.state.u.to_numpy()[0]
         assert int(nq.sum()) == m0, f"shake {rec.k}: mass changed"
         assert nq.min() >= 0
         assert np.all(np.isfinite(h)) and np.all(np.isfinite(u))
@@ -108,8 +107,8 @@ def test_mass_conservation_many_shakes():
 
 def relax(state, p, pairs_per_check: int = SWEEP_PAIRS_PER_CHECK, each_pair=None) -> int:
     """Simulation's avalanche loop with a chosen check interval."""
-    hook = None if each_pair is None else (lambda st: each_pair(st.nq.to_numpy()))
-    return simulation.relax(state, p, pairs_per_check, on_pair=hook)
+    hook = None if each_pair is None else (lambda st: each_pair(st.nq.to_numpy()[0]))
+    return int(simulation.relax(state, p, pairs_per_check, on_pair=hook)[0])
 
 
 def _column(L: int) -> np.ndarray:
@@ -142,7 +141,7 @@ def test_avalanche_relaxes_steep_pile(make, pooled_state):
         bounds[:] = [nq.min(), nq.max()]
 
     sweeps = relax(s, p, pairs_per_check=1, each_pair=check)
-    final = s.nq.to_numpy()
+    final = s.nq.to_numpy()[0]
     assert sweeps > 0
     assert max_slope(final) <= p.slope_stop * (1 + SLOPE_RTOL)
     # It stops at the angle of repose, not flatter: each sweep moves a face at
@@ -179,13 +178,13 @@ def test_avalanche_leaves_gentle_layer_alone(ratio, pooled_state):
     s = pooled_state(L)
     s.set_nq(nq0)
     assert relax(s, p) == 0
-    np.testing.assert_array_equal(s.nq.to_numpy(), nq0)
+    np.testing.assert_array_equal(s.nq.to_numpy()[0], nq0)
     # ...while a single steep face anywhere sets the whole layer moving.
     bumped = nq0.copy()
     bumped[3, 3] += 3 * Q
     s.set_nq(bumped)
     assert relax(s, p) > 0
-    assert not np.array_equal(s.nq.to_numpy(), bumped)
+    assert not np.array_equal(s.nq.to_numpy()[0], bumped)
 
 
 def test_avalanche_independent_of_check_interval(pooled_state):
@@ -196,7 +195,7 @@ def test_avalanche_independent_of_check_interval(pooled_state):
     for pairs in (1, 3, SWEEP_PAIRS_PER_CHECK, 7):
         s.set_nq(_column(L))
         sweeps = relax(s, p, pairs_per_check=pairs)
-        results.append((sweeps, s.nq.to_numpy()))
+        results.append((sweeps, s.nq.to_numpy()[0]))
     assert results[0][0] > 2 * 7  # more sweeps than one check interval
     for sweeps, nq in results[1:]:
         assert sweeps == results[0][0]
@@ -233,27 +232,22 @@ def p_home_exact(rmax: float) -> float:
     return (min(rmax, 1.0) + integral) / rmax
 
 
-@ti.kernel
-def _scatter_all(s: ti.template(), seed_key: ti.u32, shake: ti.i32):
-    for i, j in s.nq:
-        hop.scatter_site(s, i, j, seed_key, shake)
-
 
 def scatter_one_site(s, site, mass_q, rmax, shake, seed=17):
     """Let one site scatter `mass_q` quanta with range `rmax` on an empty
     lattice (the kernel path of a bounce); returns (quanta, hops, pending)."""
     L = s.L
     z = np.zeros((L, L), np.int32)
-    s.nq.from_numpy(z)
+    put(s.nq, z)
     pend = z.copy()
     pend[site] = mass_q
-    s.pending.from_numpy(pend)
-    s.rmax.from_numpy(np.full((L, L), rmax, np.float32))
-    s.nbounce.from_numpy(np.ones((L, L), np.int32))
-    s.row_hops.from_numpy(np.zeros(L, np.int32))
-    _scatter_all(s, np.uint32(ref.key(seed, ref.STREAM_HOP)), shake)
-    return (s.nq.to_numpy().astype(np.int64), int(s.row_hops.to_numpy().sum()),
-            s.pending.to_numpy())
+    put(s.pending, pend)
+    put(s.rmax, np.full((L, L), rmax, np.float32))
+    put(s.nbounce, np.ones((L, L), np.int32))
+    put(s.row_hops, np.zeros(L, np.int32))
+    scatter_all(s, seed, shake)
+    return (s.nq.to_numpy()[0].astype(np.int64), int(s.row_hops.to_numpy()[0].sum()),
+            s.pending.to_numpy()[0])
 
 
 def test_hop_displacement_distribution(pooled_state):
@@ -371,10 +365,10 @@ def test_mean_field_depinning(nbar):
     base = small_params(32, nbar=nbar, delta=0.0)
     g0 = base.gamma_0()
     below = Simulation(base.replace(gamma=0.99 * g0))
-    nq0 = below.state.nq.to_numpy()
+    nq0 = below.quanta()
     assert np.all(nq0 == nq0[0, 0])
     rec = below.shake()
-    np.testing.assert_array_equal(below.state.nq.to_numpy(), nq0)
+    np.testing.assert_array_equal(below.quanta(), nq0)
     assert (rec.hops, rec.bounces, rec.sweeps) == (0, 0, 0)
     assert rec.flight_time == 0.0
 
@@ -383,7 +377,7 @@ def test_mean_field_depinning(nbar):
     rec = above.shake()
     assert rec.bounces == p.L**2  # every site rebounds at the launch, once
     assert rec.hops > 0
-    assert not np.array_equal(above.state.nq.to_numpy(), nq0)
+    assert not np.array_equal(above.quanta(), nq0)
     # Rmax = xi (alpha gamma)^2 = 1.05^2 everywhere; the packets (floor(n)
     # whole grains, no zero-mass rest) hop with probability 1 - P(home).
     rmax = p.xi * (p.alpha(nbar) * p.gamma) ** 2
@@ -440,12 +434,8 @@ def test_coupling_sums_to_zero(L):
     rounding), and to float32 rounding for random u (each site's five
     operations err by at most 5 * 2^-24 * 8 max|u|)."""
     gen = np.random.default_rng(L)
-    f = ti.field(ti.f32, (L, L))
-    out = ti.field(ti.f32, (L, L))
     ints = gen.integers(-1000, 1000, (L, L)).astype(np.float32)
-    f.from_numpy(ints)
-    laplacian_kernel(f, out)
-    lap = out.to_numpy().astype(np.float64)
+    lap = laplacian_of(ints).astype(np.float64)
     assert lap.sum() == 0.0
     assert np.abs(lap).max() > 0
     # The stencil itself: neighbours minus four times the site.
@@ -453,9 +443,7 @@ def test_coupling_sums_to_zero(L):
     want = (ints[2, j] + ints[0, j] + ints[i, 0] + ints[i, j - 1]) - 4 * ints[i, j]
     assert lap[i, j] == want
     u = gen.uniform(-3.0, 3.0, (L, L)).astype(np.float32)
-    f.from_numpy(u)
-    laplacian_kernel(f, out)
-    lap = out.to_numpy().astype(np.float64)
+    lap = laplacian_of(u).astype(np.float64)
     bound = L * L * 5 * 2.0**-24 * 8 * np.abs(u).max()
     assert abs(lap.sum()) <= bound
     assert np.abs(lap).sum() > 1000 * bound  # the cancellation is not trivial
@@ -472,7 +460,7 @@ def det_run():
     sim = Simulation(small_params(**DET))
     for _ in range(DET_SHAKES):
         sim.shake()
-    return sim.state.nq.to_numpy(), record_dicts(sim.records)
+    return sim.quanta(), record_dicts(sim.records)
 
 
 def test_same_seed_same_result(det_run):
@@ -480,7 +468,7 @@ def test_same_seed_same_result(det_run):
     for _ in range(DET_SHAKES):
         sim.shake()
     nq, recs = det_run
-    np.testing.assert_array_equal(sim.state.nq.to_numpy(), nq)
+    np.testing.assert_array_equal(sim.quanta(), nq)
     assert record_dicts(sim.records) == recs
     assert recs[-1]["hops"] > 0
 
@@ -491,7 +479,7 @@ def test_different_seed_differs(det_run):
     assert not np.array_equal(sim.density(), ref.init_layer(small_params(**DET)) / Q)
     for _ in range(DET_SHAKES):
         sim.shake()
-    assert not np.array_equal(sim.state.nq.to_numpy(), nq)
+    assert not np.array_equal(sim.quanta(), nq)
     assert record_dicts(sim.records) != recs
 
 

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 import reference as ref
 import taichi as ti
-from conftest import laplacian_kernel, small_params
+from conftest import laplacian_of, put, scatter_all, set_replica, small_params
 
-from tiheap.kernels import avalanche, flight, hop, observe, rng
+from tiheap.kernels import avalanche, flight, observe, rng
 from tiheap.simulation import STEPS_PER_LAUNCH, Simulation
 
 
@@ -84,8 +84,9 @@ def test_hash_matches_reference():
 def test_initial_layer_bitwise(L, nbar, delta, seed, pooled_state):
     p = small_params(L, nbar=nbar, delta=delta, seed=seed)
     s = pooled_state(L)
-    observe.init_layer(s, np.uint32(p.seed), p.nbar, p.delta)
-    got = s.nq.to_numpy()
+    set_replica(s, p)
+    observe.init_layer(s)
+    got = s.nq.to_numpy()[0]
     want = ref.init_layer(p)
     np.testing.assert_array_equal(got, want)
     # The reference follows the formula: n within [nbar(1-delta), nbar(1+delta)].
@@ -101,12 +102,8 @@ def test_initial_layer_bitwise(L, nbar, delta, seed, pooled_state):
 @pytest.mark.parametrize("L", [5, 16])
 def test_laplacian_bitwise(L):
     gen = np.random.default_rng(L)
-    f = ti.field(ti.f32, (L, L))
-    out = ti.field(ti.f32, (L, L))
     u = (gen.standard_normal((L, L)) * 3).astype(np.float32)
-    f.from_numpy(u)
-    laplacian_kernel(f, out)
-    got = out.to_numpy()
+    got = laplacian_of(u)
     want = ref.laplacian(u)
     assert np.array_equal(got.view(np.uint32), want.view(np.uint32))
     # And the reference is the 5-point stencil (checked in float64, loosely).
@@ -117,11 +114,6 @@ def test_laplacian_bitwise(L):
 
 # ---- hop scatter ------------------------------------------------------------------
 
-
-@ti.kernel
-def _scatter_all(s: ti.template(), seed_key: ti.u32, shake: ti.i32):
-    for i, j in s.nq:
-        hop.scatter_site(s, i, j, seed_key, shake)
 
 
 def test_scatter_bitwise_with_wrap(pooled_state):
@@ -138,12 +130,12 @@ def test_scatter_bitwise_with_wrap(pooled_state):
     pend[1, 1] = 17  # less than a grain: a single packet
     rmax = np.exp(gen.uniform(0.0, np.log(500.0), (L, L))).astype(np.float32)
     nb = gen.integers(1, 6, (L, L))
-    s.nq.from_numpy(nq0.astype(np.int32))
-    s.pending.from_numpy(pend.astype(np.int32))
-    s.rmax.from_numpy(rmax)
-    s.nbounce.from_numpy(nb.astype(np.int32))
-    s.row_hops.from_numpy(np.zeros(L, np.int32))
-    _scatter_all(s, np.uint32(ref.key(seed, ref.STREAM_HOP)), shake)
+    put(s.nq, nq0.astype(np.int32))
+    put(s.pending, pend.astype(np.int32))
+    put(s.rmax, rmax)
+    put(s.nbounce, nb.astype(np.int32))
+    put(s.row_hops, np.zeros(L, np.int32))
+    scatter_all(s, seed, shake)
 
     want = nq0.copy()
     hops = 0
@@ -152,9 +144,9 @@ def test_scatter_bitwise_with_wrap(pooled_state):
             if pend[i, j] > 0:
                 K = ref.hop_key(seed, shake, i * L + j, int(nb[i, j]) - 1)
                 hops += ref.scatter_site(want, i, j, int(pend[i, j]), rmax[i, j], K)
-    np.testing.assert_array_equal(s.nq.to_numpy(), want)
-    assert int(s.row_hops.to_numpy().sum()) == hops
-    assert np.all(s.pending.to_numpy() == 0)
+    np.testing.assert_array_equal(s.nq.to_numpy()[0], want)
+    assert int(s.row_hops.to_numpy()[0].sum()) == hops
+    assert np.all(s.pending.to_numpy()[0] == 0)
     assert want.sum() == nq0.sum() + pend.sum()
 
 
@@ -238,9 +230,9 @@ def test_face_flux_bitwise():
 
 
 def _flight_fields(s):
-    return {"nq": s.nq.to_numpy(), "h": s.h.to_numpy().view(np.uint32),
-            "u": s.u.to_numpy().view(np.uint32), "flying": s.flying.to_numpy() != 0,
-            "nbounce": s.nbounce.to_numpy()}
+    return {"nq": s.nq.to_numpy()[0], "h": s.h.to_numpy()[0].view(np.uint32),
+            "u": s.u.to_numpy()[0].view(np.uint32), "flying": s.flying.to_numpy()[0] != 0,
+            "nbounce": s.nbounce.to_numpy()[0]}
 
 
 def _ref_fields(layer):
@@ -264,27 +256,27 @@ def test_flight_trajectory_bitwise(kw, pooled_state):
     quanta and bounce counters identical; then the per-shake counters."""
     p = small_params(**kw)
     s = pooled_state(p.L)
-    seed = np.uint32(p.seed)
     k = 1
-    observe.init_layer(s, seed, p.nbar, p.delta)
-    layer = ref.Layer(s.nq.to_numpy(), p)
-    flight.launch(s, seed, k, p.gamma, p.xi, p.n0sq, p.n1sq)
+    set_replica(s, p)
+    observe.init_layer(s)
+    layer = ref.Layer(s.nq.to_numpy()[0], p)
+    flight.launch(s, k, p.xi, p.n0sq, p.n1sq)
     layer.launch(k)
     _assert_same(_flight_fields(s), _ref_fields(layer), "after launch")
     step = 0
-    while s.flying_count[None] > 0:
+    while s.flying_count[0] > 0:
         assert step < 20000
-        flight.steps(s, STEPS_PER_LAUNCH, step, p.dt, p.nu, seed, k, p.xi, p.n0sq, p.n1sq)
+        flight.steps(s, STEPS_PER_LAUNCH, step, p.dt, p.nu, k, p.xi, p.n0sq, p.n1sq)
         for _ in range(STEPS_PER_LAUNCH):
             layer.step(step, k)
             step += 1
         _assert_same(_flight_fields(s), _ref_fields(layer), f"after step {step}")
-        assert s.flying_count[None] == int(layer.flying.sum())
+        assert s.flying_count[0] == int(layer.flying.sum())
     st = layer.stats
-    assert int(s.row_bounces.to_numpy().sum()) == st.bounces
-    assert int(s.row_hops.to_numpy().sum()) == st.hops
-    assert f32_bits(s.t_settle[None]) == f32_bits(st.t_settle)
-    assert f32_bits(s.rmax_max[None]) == f32_bits(st.rmax_max)
+    assert int(s.row_bounces.to_numpy()[0].sum()) == st.bounces
+    assert int(s.row_hops.to_numpy()[0].sum()) == st.hops
+    assert f32_bits(s.t_settle[0]) == f32_bits(st.t_settle)
+    assert f32_bits(s.rmax_max[0]) == f32_bits(st.rmax_max)
     # The case exercises what it is meant to: rebounds after the launch,
     # lift-offs of resting sites, settling in flight, hops beyond the lattice.
     assert st.bounces > p.L**2 // 2
@@ -322,9 +314,12 @@ def test_avalanche_sweeps_bitwise(case, pooled_state):
         active_second = ref.count_steep(want, p)
         want, act2 = ref.sweep(want, p)
         sweeps += act1 + act2
-        np.testing.assert_array_equal(s.nq.to_numpy(), want, err_msg=f"pair {pairs}")
-        assert s.active[None] == active_second
-        assert s.sweeps[None] == sweeps
+        np.testing.assert_array_equal(s.nq.to_numpy()[0], want, err_msg=f"pair {pairs}")
+        # The replica is still unrelaxed exactly when the input of the second
+        # sweep had a steep face.
+        assert s.unrelaxed[None] == (1 if active_second else 0)
+        assert s.active[0] == (1 if active_second else 0)
+        assert s.sweeps[0] == sweeps
         if not act2:
             break
         assert pairs < 100000
@@ -340,7 +335,7 @@ def test_avalanche_sweeps_bitwise(case, pooled_state):
 def _compare_shake(sim, nq_ref, stats, k):
     rec = sim.record
     assert rec.k == k
-    np.testing.assert_array_equal(sim.state.nq.to_numpy(), nq_ref, err_msg=f"shake {k}")
+    np.testing.assert_array_equal(sim.quanta(), nq_ref, err_msg=f"shake {k}")
     assert (rec.bounces, rec.hops, rec.sweeps) == (stats.bounces, stats.hops, stats.sweeps)
     assert f32_bits(rec.flight_time) == f32_bits(stats.t_settle)
     assert f32_bits(rec.rmax_max) == f32_bits(stats.rmax_max)
@@ -349,7 +344,7 @@ def _compare_shake(sim, nq_ref, stats, k):
     assert rec.V == ref.heaplet_volume(nq_ref)
     assert rec.n_max == nq_ref.max() / ref.Q
     assert rec.mass_drift == 0
-    assert np.all(sim.state.h.to_numpy() == 0) and np.all(sim.state.u.to_numpy() == 0)
+    assert np.all(sim.state.h.to_numpy()[0] == 0) and np.all(sim.state.u.to_numpy()[0] == 0)
 
 
 SHAKE_CASES = {
@@ -365,7 +360,7 @@ def test_one_shake_bitwise(name):
     p = small_params(**SHAKE_CASES[name])
     sim = Simulation(p)
     nq0 = ref.init_layer(p)
-    np.testing.assert_array_equal(sim.state.nq.to_numpy(), nq0)
+    np.testing.assert_array_equal(sim.quanta(), nq0)
     assert sim.record.l == ref.heaplet_length(nq0)
     sim.shake()
     nq1, stats = ref.shake(nq0, p, 1)

@@ -447,3 +447,39 @@ def test_open_without_taichi(tmp_path: Path) -> None:
     assert got["V"] == [r.V for r in res.records] and got["gamma"] == 8.0
     assert {"V", "l", "mass", "hops", "sweeps", "wall_s"} <= set(got["vars"])
     assert all(math.isfinite(v) for v in got["V"])
+
+
+def test_batched_runs_equal_runs_alone_and_a_failing_replica_is_isolated(
+        tmp_path: Path, client) -> None:
+    """With [run] batch = 3 the three runs share one task (one Batch). Each
+    stored series equals the run done alone; the replica whose flight never
+    ends fails on its own, the others land."""
+    spec = write(tmp_path / "b.toml", "[base]\nL = 16\nshakes = 3\ndelta = 0.05\n"
+                 "max_flight_time = 2.0\n[axes]\ngamma = [2.3, 60.0, 3.0]\n[run]\nbatch = 3\n")
+    res = run_sweep(spec, scheduler=client, progress=False, retries=0)
+    assert len(res.done) == 2 and len(res.failed) == 1
+    (f,) = res.failed
+    assert f.coords == {"gamma": 60.0} and "flight still going" in f.error
+    base = Params(L=16, shakes=3, delta=0.05, max_flight_time=2.0)
+    for run_id in res.done:
+        got = st.read_run(res.store, run_id)
+        gamma = got["attrs"]["params"]["gamma"]
+        want = fresh_run(base.replace(gamma=gamma))
+        np.testing.assert_array_equal(got["series"]["V"], [r.V for r in want])
+        np.testing.assert_array_equal(got["series"]["flight_steps"],
+                                      [r.flight_steps for r in want])
+
+
+def test_batched_sweep_records_the_batch(tmp_path: Path, client) -> None:
+    spec = small_spec(tmp_path, "auto", axes="gamma = [6.0, 9.0]\nseeds = 2")
+    res = run_sweep(spec, scheduler=client, progress=False)
+    assert res.ok and len(res.done) == 4
+    # "auto" on 2 worker slots: two batches of two.
+    assert sorted(s["batch"] for s in res.summaries.values()) == [2, 2, 2, 2]
+    for run_id in res.done:
+        got = st.read_run(res.store, run_id)
+        p = got["attrs"]["params"]
+        assert got["attrs"]["batch"] == 2
+        want = fresh_run(Params(L=16, shakes=3, gamma=p["gamma"], seed=p["seed"]))
+        np.testing.assert_array_equal(got["series"]["V"], [r.V for r in want])
+        np.testing.assert_array_equal(got["snapshots"][-1].sum(), np.float32(want[-1].mass))

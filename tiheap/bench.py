@@ -17,6 +17,10 @@ Effective bandwidth counts the bytes each pass streams once per site
 * avalanche, per site and sweep: the count pass reads nq (4 B), the flux
   pass reads nq and writes the other buffer (8 B): 12 B.
 
+With `--replicas R`, R runs (seeds 0..R-1) of that workload at one L are
+timed one after the other and then together in one `Batch`, and the final
+densities are compared bit for bit.
+
 The machine's bandwidth is measured in the same run as a NumPy copy of a
 256 MiB array (read + write), a fair CPU roofline.
 """
@@ -130,7 +134,7 @@ def reference_ratio(L: int, shakes: int) -> dict | None:
         t = time.perf_counter()
         recs = sim.run()
         t_ti = time.perf_counter() - t
-        nq_ti = sim.state.nq.to_numpy()
+        nq_ti = sim.quanta()
     t = time.perf_counter()
     nq = ref.init_layer(p)
     for k in range(1, shakes + 1):
@@ -141,9 +145,38 @@ def reference_ratio(L: int, shakes: int) -> dict | None:
             "same_result": bool(np.array_equal(nq, nq_ti)), "final_V": recs[-1].V}
 
 
+def batch_ratio(L: int, R: int, shakes: int) -> dict:
+    """Throughput of R replicas (seeds 0..R-1) in one Batch against the same R
+    runs done one after the other, in the same run; checks they agree bit for bit."""
+    from .batch import Batch
+    from .simulation import Simulation
+
+    params = [workload(L, shakes).replace(seed=seed) for seed in range(R)]
+    with Simulation(params[0].replace(shakes=1)) as sim:  # compile both paths
+        sim.run()
+    with Batch([p.replace(shakes=1) for p in params]) as batch:
+        batch.run()
+    t = time.perf_counter()
+    alone = []
+    for p in params:
+        with Simulation(p) as sim:
+            sim.run()
+            alone.append(sim.quanta())
+    t_seq = time.perf_counter() - t
+    t = time.perf_counter()
+    with Batch(params) as batch:
+        batch.run()
+        together = batch.state.nq.to_numpy()
+    t_batch = time.perf_counter() - t
+    return {"L": L, "R": R, "shakes": shakes, "sequential_s": t_seq, "batched_s": t_batch,
+            "sequential_run_shakes_per_s": R * shakes / t_seq,
+            "batched_run_shakes_per_s": R * shakes / t_batch, "speedup": t_seq / t_batch,
+            "same_result": bool(np.array_equal(np.stack(alone), together))}
+
+
 def run_bench(Ls: list[int], shakes: int, repeats: int, arch: str, threads: int | None,
               reference_L: int | None, json_path: Path | None,
-              out=sys.stdout) -> dict:
+              out=sys.stdout, replicas: int = 0, replica_L: int = 128) -> dict:
     from . import backend
 
     a = backend.init(arch, threads)
@@ -179,6 +212,13 @@ def run_bench(Ls: list[int], shakes: int, repeats: int, arch: str, threads: int 
                   f"{rr['tiheap_s_per_shake']:.3f} s/shake, reference "
                   f"{rr['reference_s_per_shake']:.2f} s/shake: {rr['speedup']:.0f}x; "
                   f"identical result: {rr['same_result']}", file=out)
+    if replicas:
+        br = batch_ratio(replica_L, replicas, shakes)
+        result["batch"] = br
+        print(f"batched replicas at L = {replica_L}, R = {replicas} (seeds 0..{replicas - 1}, "
+              f"{shakes} shakes each): {br['sequential_run_shakes_per_s']:.2f} run-shakes/s "
+              f"one run after another, {br['batched_run_shakes_per_s']:.2f} in one batch: "
+              f"{br['speedup']:.1f}x; identical result: {br['same_result']}", file=out)
     if json_path:
         Path(json_path).write_text(json.dumps(result, indent=1))
     return result

@@ -110,6 +110,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--threads", type=_number(int), default=None, help="CPU threads")
     b.add_argument("--reference-L", type=_number(int), default=32,
                    help="L of the comparison with the NumPy reference (0: skip)")
+    b.add_argument("--replicas", type=_number(int), default=0,
+                   help="also time R replicas in one batch against R runs one after another "
+                   "(0: skip)")
+    b.add_argument("--replica-L", type=_number(int), default=128,
+                   help="L of the batched-replica comparison")
     b.add_argument("--json", type=Path, default=None, help="also write the numbers here")
 
     rp = sub.add_parser("reproduce", help="answer the six standard questions (figures, report)",
@@ -237,10 +242,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "bench":
             from .bench import run_bench
 
-            if min(args.L) < 4 or args.shakes < 1 or args.repeats < 1:
-                raise UserError("bench needs L >= 4, --shakes >= 1 and --repeats >= 1")
+            if (min(args.L) < 4 or args.shakes < 1 or args.repeats < 1 or args.replicas < 0
+                    or args.replica_L < 4):
+                raise UserError("bench needs L >= 4, --shakes >= 1, --repeats >= 1, "
+                                "--replicas >= 0 and --replica-L >= 4")
             run_bench(args.L, args.shakes, args.repeats, args.arch, args.threads,
-                      args.reference_L or None, args.json)
+                      args.reference_L or None, args.json, replicas=args.replicas,
+                      replica_L=args.replica_L)
             return 0
         if args.command == "run" and args.resume is None:
             from .job import run_job

@@ -18,4 +18,14 @@ class BackendError(UserError, RuntimeError):
 
 
 class SimulationGuardError(RuntimeError):
-    """The state became unphysical (NaN, negative density, lost mass)."""
+    """The state became unphysical (NaN, negative density, lost mass).
+
+    `replica` is the index of the (first) replica that tripped the guard when
+    several run in one batch."""
+
+    def __init__(self, message: str, replica: int | None = None) -> None:
+        super().__init__(message)
+        self.replica = replica
+
+    def __reduce__(self):  # keep `replica` when sent between processes
+        return (type(self), (str(self), self.replica))

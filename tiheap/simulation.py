@@ -82,9 +82,9 @@ class Callback:
 
 
 def relax(state, params: Params, pairs_per_check: int = SWEEP_PAIRS_PER_CHECK,
-          on_pair=None, shake: int | None = None) -> int:
-    """Avalanche relaxation of `state` until every face slope is within the
-    cutoff; returns the number of sweeps that changed something.
+          on_pair=None, shake: int | None = None) -> np.ndarray:
+    """Avalanche relaxation of every replica of `state` until each face slope
+    is within the cutoff; returns the sweeps that changed something, per replica.
 
     Convergence is read back every `pairs_per_check` sweep pairs; sweeps after
     convergence are exact no-ops, so the result does not depend on it.
@@ -96,18 +96,126 @@ def relax(state, params: Params, pairs_per_check: int = SWEEP_PAIRS_PER_CHECK,
     avalanche.reset(state)
     stop2 = p.slope_stop**2
     edt = p.eta * p.avalanche_dt
+    sweeps = 0
     while True:
         for _ in range(pairs_per_check):
             avalanche.sweep_pair(state, p.slope_c, stop2, p.beta, edt)
             if on_pair is not None:
                 on_pair(state)
-        if state.active[None] == 0:
-            return int(state.sweeps[None])
-        if state.sweeps[None] >= p.max_sweeps:
+        sweeps += 2 * pairs_per_check
+        if state.unrelaxed[None] == 0:
+            return state.sweeps.to_numpy().astype(np.int64)
+        if sweeps >= p.max_sweeps:
+            # A replica still unrelaxed has changed in every sweep so far.
             where = f"shake {shake}: " if shake is not None else ""
             raise SimulationGuardError(
-                f"{where}avalanche not converged after {state.sweeps[None]} sweeps "
-                f"(max_sweeps); steepest slopes remain above the cutoff")
+                f"{where}{_which(state, state.relaxed.to_numpy() == 0)}avalanche not "
+                f"converged after {sweeps} sweeps (max_sweeps); steepest slopes remain "
+                f"above the cutoff", replica=_first(state.relaxed.to_numpy() == 0))
+
+
+def _which(state, mask: np.ndarray) -> str:
+    """'replicas 3, 7: ' for a batch (nothing for a single run)."""
+    if state.R == 1:
+        return ""
+    idx = np.flatnonzero(mask)
+    return f"replica{'s' if idx.size > 1 else ''} {', '.join(map(str, idx[:10]))}: "
+
+
+def _first(mask: np.ndarray) -> int | None:
+    idx = np.flatnonzero(mask)
+    return int(idx[0]) if idx.size else None
+
+
+def advance(state, p: Params, k: int, lap=None) -> np.ndarray:
+    """Shake number k of every replica of `state`: launch, flight and bounces
+    until all settle, avalanche. Returns the RK4 steps each replica needed.
+
+    `p` gives what the replicas share (the seed, gamma, nbar and delta of each
+    are in the State). `lap(phase, since)`, if given, times the phases."""
+    from .kernels import flight, observe
+
+    lap = lap or (lambda phase, since: time.perf_counter())
+    t0 = time.perf_counter()
+    observe.save_previous(state)
+    flight.launch(state, k, p.xi, p.n0sq, p.n1sq)
+    t_launch = lap("launch", t0)
+    step = 0
+    max_steps = math.ceil(p.max_flight_time / p.dt)
+    while state.flying_total[None] > 0:
+        if step >= max_steps:
+            flying = state.flying_count.to_numpy() > 0
+            raise SimulationGuardError(
+                f"shake {k}: {_which(state, flying)}flight still going after "
+                f"t = {step * p.dt:g} U0/g (max_flight_time); nu or gamma may be too large",
+                replica=_first(flying))
+        flight.steps(state, STEPS_PER_LAUNCH, step, p.dt, p.nu, k, p.xi, p.n0sq, p.n1sq)
+        step += STEPS_PER_LAUNCH
+    steps_taken = state.steps_needed.to_numpy().astype(np.int64)
+    t_flight = lap("flight", t_launch)
+    relax(state, p, shake=k)
+    lap("avalanche", t_flight)
+    return steps_taken
+
+
+def observe_replicas(state, k: int, mass0: np.ndarray | None, steps: np.ndarray | None,
+                     wall: float) -> list[ShakeRecord]:
+    """The record of shake k of every replica, after checking its guards.
+
+    `mass0` is each replica's initial mass in quanta (None at k = 0). A guard
+    that trips raises SimulationGuardError naming the (first) replica."""
+    from .kernels import observe
+
+    s = state
+    observe.row_sums(s)
+    mass_q = s.row_mass.to_numpy().sum(axis=1).astype(np.int64)
+    n2 = s.row_n2.to_numpy().sum(axis=1)
+    bad = s.row_bad.to_numpy().astype(np.int64).sum(axis=1)
+    nmax_q = s.row_nmax.to_numpy().max(axis=1)
+    drift = mass_q - (mass0 if mass0 is not None else mass_q)
+    if bad.any():
+        r = _first(bad > 0)
+        a = {"n": s.n_numpy()[r], "h": s.h.to_numpy()[r], "u": s.u.to_numpy()[r]}
+        mask = ~np.isfinite(a["h"]) | ~np.isfinite(a["u"]) | (a["n"] < 0)
+        i, j = (int(x) for x in np.argwhere(mask)[0])
+        raise SimulationGuardError(
+            f"shake {k}: {_which(s, bad > 0)}{bad[r]} site(s) with NaN/inf height or velocity "
+            f"or negative density, first at site ({i}, {j}): n = {a['n'][i, j]:g}, "
+            f"h = {a['h'][i, j]:g}, u = {a['u'][i, j]:g}", replica=r)
+    big = nmax_q > 0.9 * (2**31 - 1)
+    if big.any():
+        r = _first(big)
+        raise SimulationGuardError(
+            f"shake {k}: {_which(s, big)}a site holds {nmax_q[r] / QUANTA_PER_GRAIN:.0f} grains, "
+            f"close to the fixed-point limit of {(2**31 - 1) / QUANTA_PER_GRAIN:.0f}", replica=r)
+    if drift.any():
+        r = _first(drift != 0)
+        raise SimulationGuardError(
+            f"shake {k}: {_which(s, drift != 0)}total mass changed by {drift[r]} quanta "
+            f"(must be exactly 0)", replica=r)
+    first = k == 0
+    if not first:
+        t_settle = s.t_settle.to_numpy()
+        bounces = s.row_bounces.to_numpy().astype(np.int64).sum(axis=1)
+        hops = s.row_hops.to_numpy().astype(np.int64).sum(axis=1)
+        sweeps = s.sweeps.to_numpy()
+        rmax_max = s.rmax_max.to_numpy()
+    records = []
+    for r in range(s.R):
+        mass = int(mass_q[r]) / QUANTA_PER_GRAIN
+        ell = float(n2[r]) / mass if mass > 0 else 0.0
+        records.append(ShakeRecord(
+            k=k, V=ell**3, l=ell, mass=mass, mass_drift=int(drift[r]),
+            n_max=int(nmax_q[r]) / QUANTA_PER_GRAIN,
+            flight_time=0.0 if first else float(t_settle[r]),
+            flight_steps=0 if first else int(steps[r] if steps is not None else 0),
+            bounces=0 if first else int(bounces[r]),
+            hops=0 if first else int(hops[r]),
+            sweeps=0 if first else int(sweeps[r]),
+            rmax_max=0.0 if first else float(rmax_max[r]),
+            wall_s=wall,
+        ))
+    return records
 
 
 class Simulation:
@@ -133,10 +241,11 @@ class Simulation:
         #: with `profile = True` the device is synchronised at phase boundaries.
         self.phase_seconds: dict[str, float] = {}
         self.profile = False
+        self.state.set_replicas([params.seed], [params.gamma], [params.nbar], [params.delta])
         self._init_layer()
         self.mass0 = self._mass_quanta()
         self._good_k = 0
-        self.records.append(self._observe(0, None, wall=0.0))
+        self.records.append(observe_replicas(self.state, 0, None, None, 0.0)[0])
 
     # ---- public API ---------------------------------------------------
     def close(self) -> None:
@@ -158,11 +267,16 @@ class Simulation:
         return self.records[-1]
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """n (grains), h and u as NumPy arrays."""
-        return self.state.arrays()
+        """n (grains), h and u as (L, L) NumPy arrays."""
+        return {name: a[0] for name, a in self.state.arrays().items()}
 
     def density(self) -> np.ndarray:
-        return self.state.n_numpy()
+        """Density in grains, (L, L)."""
+        return self.state.n_numpy()[0]
+
+    def quanta(self) -> np.ndarray:
+        """Density in mass quanta (int32, exact), (L, L)."""
+        return self.state.nq.to_numpy()[0]
 
     def restore(self, nq: np.ndarray, k: int, records: list[ShakeRecord]) -> None:
         """Continue from a saved state: density quanta after shake k, and the
@@ -184,7 +298,7 @@ class Simulation:
 
     def last_good_state(self) -> tuple[int, np.ndarray]:
         """(k, density quanta) after the last shake that passed every guard."""
-        return self._good_k, self.state.nq_prev.to_numpy()
+        return self._good_k, self.state.nq_prev.to_numpy()[0]
 
     def run(self, shakes: int | None = None) -> list[ShakeRecord]:
         """Advance to shake `shakes` (default: params.shakes), calling callbacks."""
@@ -221,31 +335,14 @@ class Simulation:
 
     def shake(self) -> ShakeRecord:
         """One whole shake: launch, flight and bounces until all settle, avalanche."""
-        from .kernels import flight, observe
-
-        p, s = self.params, self.state
         t0 = time.perf_counter()
         k = self.k + 1
-        observe.save_previous(s)
         self._good_k = self.k
-        seed = np.uint32(p.seed)
-        flight.launch(s, seed, k, p.gamma, p.xi, p.n0sq, p.n1sq)
-        t_launch = self._lap("launch", t0)
-        step = 0
-        max_steps = math.ceil(p.max_flight_time / p.dt)
-        while s.flying_count[None] > 0:
-            if step >= max_steps:
-                raise SimulationGuardError(
-                    f"shake {k}: flight still going after t = {step * p.dt:g} U0/g "
-                    f"(max_flight_time); nu or gamma may be too large")
-            flight.steps(s, STEPS_PER_LAUNCH, step, p.dt, p.nu, seed, k, p.xi, p.n0sq, p.n1sq)
-            step += STEPS_PER_LAUNCH
-        steps_taken = int(s.steps_needed[None])
-        t_flight = self._lap("flight", t_launch)
-        relax(s, p, shake=k)
-        t_aval = self._lap("avalanche", t_flight)
+        steps = advance(self.state, self.params, k, self._lap)
+        t_aval = time.perf_counter()
         self.k = k
-        rec = self._observe(k, steps_taken, wall=time.perf_counter() - t0)
+        rec = observe_replicas(self.state, k, np.array([self.mass0]), steps,
+                               wall=time.perf_counter() - t0)[0]
         self._lap("observe", t_aval)
         self.records.append(rec)
         return rec
@@ -264,8 +361,7 @@ class Simulation:
     def _init_layer(self) -> None:
         from .kernels import observe
 
-        p = self.params
-        observe.init_layer(self.state, np.uint32(p.seed), p.nbar, p.delta)
+        observe.init_layer(self.state)
         observe.save_previous(self.state)
 
     def _mass_quanta(self) -> int:
@@ -273,43 +369,3 @@ class Simulation:
 
         observe.row_sums(self.state)
         return int(self.state.row_mass.to_numpy().sum())
-
-    def _observe(self, k: int, steps: int | None, wall: float) -> ShakeRecord:
-        from .kernels import observe
-
-        s = self.state
-        observe.row_sums(s)
-        mass_q = int(s.row_mass.to_numpy().sum())
-        n2 = float(s.row_n2.to_numpy().sum())
-        bad = int(s.row_bad.to_numpy().sum())
-        nmax_q = int(s.row_nmax.to_numpy().max())
-        if bad:
-            a = s.arrays()
-            mask = ~np.isfinite(a["h"]) | ~np.isfinite(a["u"]) | (a["n"] < 0)
-            i, j = (int(x) for x in np.argwhere(mask)[0])
-            raise SimulationGuardError(
-                f"shake {k}: {bad} site(s) with NaN/inf height or velocity or negative "
-                f"density, first at site ({i}, {j}): n = {a['n'][i, j]:g}, "
-                f"h = {a['h'][i, j]:g}, u = {a['u'][i, j]:g}")
-        if nmax_q > 0.9 * (2**31 - 1):
-            raise SimulationGuardError(
-                f"shake {k}: a site holds {nmax_q / QUANTA_PER_GRAIN:.0f} grains, close to "
-                f"the fixed-point limit of {(2**31 - 1) / QUANTA_PER_GRAIN:.0f}")
-        drift = mass_q - (self.mass0 if k else mass_q)
-        if drift != 0:
-            raise SimulationGuardError(
-                f"shake {k}: total mass changed by {drift} quanta (must be exactly 0)")
-        mass = mass_q / QUANTA_PER_GRAIN
-        ell = n2 / mass if mass > 0 else 0.0
-        first = k == 0
-        return ShakeRecord(
-            k=k, V=ell**3, l=ell, mass=mass, mass_drift=drift,
-            n_max=nmax_q / QUANTA_PER_GRAIN,
-            flight_time=0.0 if first else float(s.t_settle[None]),
-            flight_steps=0 if first else int(steps or 0),
-            bounces=0 if first else int(s.row_bounces.to_numpy().astype(np.int64).sum()),
-            hops=0 if first else int(s.row_hops.to_numpy().astype(np.int64).sum()),
-            sweeps=0 if first else int(s.sweeps[None]),
-            rmax_max=0.0 if first else float(s.rmax_max[None]),
-            wall_s=wall,
-        )

@@ -1,4 +1,9 @@
-"""The Taichi fields of one lattice, and their conversion to NumPy.
+"""The Taichi fields of R replica lattices, and their conversion to NumPy.
+
+Every lattice field has a leading replica axis, shape (R, L, L): R
+independent runs that share L and the numerical parameters but each have
+their own seed, gamma and initial layer advance together in one kernel
+launch. A single run is R = 1.
 
 Density is held as integer mass quanta (`QUANTA_PER_GRAIN` per grain, i32):
 hops and avalanche fluxes then move whole quanta, so total mass is conserved
@@ -15,11 +20,12 @@ from .params import QUANTA_PER_GRAIN
 
 
 class State:
-    """Fields of an L x L periodic lattice. Kernels receive it as a template."""
+    """Fields of R periodic L x L lattices. Kernels receive it as a template."""
 
-    def __init__(self, L: int) -> None:
+    def __init__(self, L: int, R: int = 1) -> None:
         self.L = L
-        shape = (L, L)
+        self.R = R
+        shape = (R, L, L)
         # Physical state.
         self.nq = ti.field(ti.i32, shape)  # density in quanta
         self.h = ti.field(ti.f32, shape)  # height above the plate
@@ -38,55 +44,84 @@ class State:
         self.nq_prev = ti.field(ti.i32, shape)  # density after the last good shake
         # Per-row counters: each stays far below 2^31 even at L = 46340, and
         # summing rows on the host in int64 never overflows.
-        self.row_bounces = ti.field(ti.i32, L)
-        self.row_hops = ti.field(ti.i32, L)
-        self.row_mass = ti.field(ti.f64, L)  # exact: integer sums < 2^53
-        self.row_n2 = ti.field(ti.f64, L)
-        self.row_nmax = ti.field(ti.i32, L)
-        self.row_bad = ti.field(ti.i32, L)
-        # Scalars.
-        self.flying_count = ti.field(ti.i32, ())
-        self.t_settle = ti.field(ti.f32, ())  # time of the last settling this shake
-        self.steps_needed = ti.field(ti.i32, ())  # RK4 steps until the last settling
-        self.rmax_max = ti.field(ti.f32, ())  # largest hop range this shake
-        self.active = ti.field(ti.i32, ())  # faces steeper than the stop slope
-        self.sweeps = ti.field(ti.i32, ())  # avalanche sweeps done this shake
+        rows = (R, L)
+        self.row_bounces = ti.field(ti.i32, rows)
+        self.row_hops = ti.field(ti.i32, rows)
+        self.row_flying = ti.field(ti.i32, rows)
+        self.row_mass = ti.field(ti.f64, rows)  # exact: integer sums < 2^53
+        self.row_n2 = ti.field(ti.f64, rows)
+        self.row_nmax = ti.field(ti.i32, rows)
+        self.row_bad = ti.field(ti.i32, rows)
+        # Per replica: what differs between replicas, and per-shake results.
+        self.seed = ti.field(ti.u32, R)
+        self.gamma = ti.field(ti.f32, R)
+        self.nbar = ti.field(ti.f32, R)
+        self.delta = ti.field(ti.f32, R)
+        self.flying_count = ti.field(ti.i32, R)  # sites in the air after the last launch
+        self.busy = ti.field(ti.i32, R)  # 1 while anything flies: gates the flight passes
+        self.t_settle = ti.field(ti.f32, R)  # time of the last settling this shake
+        self.steps_needed = ti.field(ti.i32, R)  # RK4 steps until the last settling
+        self.rmax_max = ti.field(ti.f32, R)  # largest hop range this shake
+        self.active = ti.field(ti.i32, R)  # 1 if a face is steeper than the stop slope
+        self.relaxed = ti.field(ti.i32, R)  # 1 once a sweep found no steep face
+        self.sweeps = ti.field(ti.i32, R)  # avalanche sweeps done this shake
+        # Batch totals the host polls (one scalar read per check, not R).
+        self.flying_total = ti.field(ti.i32, ())
+        self.unrelaxed = ti.field(ti.i32, ())
 
     def bytes_per_site(self) -> int:
-        """Bytes of Taichi memory per lattice site: the sum over the L x L fields."""
+        """Bytes of Taichi memory per lattice site: the sum over the (R, L, L) fields."""
         from taichi.lang.util import to_numpy_type
 
         return sum(np.dtype(to_numpy_type(f.dtype)).itemsize for f in vars(self).values()
-                   if isinstance(f, ti.Field) and f.shape == (self.L, self.L))
+                   if isinstance(f, ti.Field) and f.shape == (self.R, self.L, self.L))
+
+    def set_replicas(self, seeds, gammas, nbars, deltas) -> None:
+        """What differs between replicas: one value of each per replica."""
+        for f, v, dt in ((self.seed, seeds, np.uint32), (self.gamma, gammas, np.float32),
+                         (self.nbar, nbars, np.float32), (self.delta, deltas, np.float32)):
+            a = np.asarray(v, dtype=dt).reshape(-1)
+            if a.size != self.R:
+                raise ValueError(f"{a.size} values for {self.R} replicas")
+            f.from_numpy(a)
 
     # ---- NumPy views ------------------------------------------------------
+    def nq_numpy(self, field: ti.Field | None = None) -> np.ndarray:
+        """Density quanta (R, L, L) of `field` (default nq)."""
+        return (self.nq if field is None else field).to_numpy()
+
     def n_numpy(self) -> np.ndarray:
-        """Density in grains (float64: exact for every quantum)."""
+        """Density in grains, (R, L, L) (float64: exact for every quantum)."""
         return self.nq.to_numpy().astype(np.float64) / QUANTA_PER_GRAIN
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The physical state as NumPy arrays (n in grains, h, u)."""
+        """The physical state as NumPy arrays (n in grains, h, u), each (R, L, L)."""
         return {"n": self.n_numpy(), "h": self.h.to_numpy(), "u": self.u.to_numpy()}
 
     def set_nq(self, nq: np.ndarray) -> None:
+        """Set the density quanta from an (R, L, L) array, or (L, L) when R = 1."""
         nq = np.asarray(nq)
-        if nq.shape != (self.L, self.L):
-            raise ValueError(f"density array has shape {nq.shape}, expected {(self.L, self.L)}")
+        if nq.shape == (self.L, self.L) and self.R == 1:
+            nq = nq[None]
+        if nq.shape != (self.R, self.L, self.L):
+            raise ValueError(f"density array has shape {nq.shape}, "
+                             f"expected {(self.R, self.L, self.L)}")
         self.nq.from_numpy(nq.astype(np.int32))
 
 
 # Taichi compiles a kernel once per distinct set of fields it is given, so a
 # fresh State per run would recompile everything (seconds). Runs in one
-# process (tests, sweep workers) therefore reuse released States of the same L.
-_pool: dict[int, list[State]] = {}
+# process (tests, sweep workers) therefore reuse released States of the same
+# shape.
+_pool: dict[tuple[int, int], list[State]] = {}
 
 
-def acquire(L: int) -> State:
-    """A State for an L x L lattice: a released one if there is one, else new."""
-    free = _pool.get(L)
-    return free.pop() if free else State(L)
+def acquire(L: int, R: int = 1) -> State:
+    """A State for R replicas of an L x L lattice: a released one if there is one."""
+    free = _pool.get((L, R))
+    return free.pop() if free else State(L, R)
 
 
 def release(state: State) -> None:
     """Give a State back for reuse; its contents are overwritten by the next user."""
-    _pool.setdefault(state.L, []).append(state)
+    _pool.setdefault((state.L, state.R), []).append(state)

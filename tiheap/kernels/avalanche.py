@@ -16,10 +16,11 @@ of its excess over the angle of repose. Both cells sharing a face evaluate
 the same expression on the same operands, so what one loses the other gains,
 exactly.
 
-A sweep first counts the faces steeper than tan(theta_c)(1 + cutoff) in its
-input; if there are none it copies its input unchanged, so sweeps after
-convergence are exact no-ops and checking convergence every few sweeps does
-not change the result.
+A sweep first looks for a face steeper than tan(theta_c)(1 + cutoff) in its
+input; if there is none it copies its input unchanged and the replica is
+relaxed: later sweeps skip it. Sweeps after convergence are exact no-ops, so
+checking convergence every few sweeps does not change the result, and a
+replica relaxes the same way whichever other replicas share the launch.
 """
 
 import taichi as ti
@@ -28,46 +29,46 @@ from .hop import INV_Q
 
 
 @ti.func
-def _nf(f: ti.template(), i: ti.i32, j: ti.i32) -> ti.f32:
-    return ti.cast(f[i, j], ti.f32) * INV_Q
+def _nf(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32) -> ti.f32:
+    return ti.cast(f[r, i, j], ti.f32) * INV_Q
 
 
 @ti.func
-def slope2_x(f: ti.template(), i: ti.i32, j: ti.i32, L: ti.i32) -> ti.f32:
-    """|grad n|^2 at the face between (i, j) and (i+1, j)."""
+def slope2_x(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, L: ti.i32) -> ti.f32:
+    """|grad n|^2 at the face between (i, j) and (i+1, j) of replica r."""
     i1 = (i + 1) % L
     jp = (j + 1) % L
     jm = (j + L - 1) % L
-    g = _nf(f, i1, j) - _nf(f, i, j)
-    gt = ((_nf(f, i, jp) - _nf(f, i, jm)) + (_nf(f, i1, jp) - _nf(f, i1, jm))) * 0.25
+    g = _nf(f, r, i1, j) - _nf(f, r, i, j)
+    gt = ((_nf(f, r, i, jp) - _nf(f, r, i, jm)) + (_nf(f, r, i1, jp) - _nf(f, r, i1, jm))) * 0.25
     return g * g + gt * gt
 
 
 @ti.func
-def slope2_y(f: ti.template(), i: ti.i32, j: ti.i32, L: ti.i32) -> ti.f32:
-    """|grad n|^2 at the face between (i, j) and (i, j+1)."""
+def slope2_y(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, L: ti.i32) -> ti.f32:
+    """|grad n|^2 at the face between (i, j) and (i, j+1) of replica r."""
     j1 = (j + 1) % L
     ip = (i + 1) % L
     im = (i + L - 1) % L
-    g = _nf(f, i, j1) - _nf(f, i, j)
-    gt = ((_nf(f, ip, j) - _nf(f, im, j)) + (_nf(f, ip, j1) - _nf(f, im, j1))) * 0.25
+    g = _nf(f, r, i, j1) - _nf(f, r, i, j)
+    gt = ((_nf(f, r, ip, j) - _nf(f, r, im, j)) + (_nf(f, r, ip, j1) - _nf(f, r, im, j1))) * 0.25
     return g * g + gt * gt
 
 
 @ti.func
-def face_x(f: ti.template(), i: ti.i32, j: ti.i32, L: ti.i32, sc: ti.f32, sc2: ti.f32,
-           beta: ti.f32, edt: ti.f32) -> ti.i32:
+def face_x(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, L: ti.i32, sc: ti.f32,
+           sc2: ti.f32, beta: ti.f32, edt: ti.f32) -> ti.i32:
     """Quanta moved from (i+1, j) to (i, j) across their face (negative: the other way)."""
     i1 = (i + 1) % L
-    return _face_quanta(f[i1, j] - f[i, j], slope2_x(f, i, j, L), sc, sc2, beta, edt)
+    return _face_quanta(f[r, i1, j] - f[r, i, j], slope2_x(f, r, i, j, L), sc, sc2, beta, edt)
 
 
 @ti.func
-def face_y(f: ti.template(), i: ti.i32, j: ti.i32, L: ti.i32, sc: ti.f32, sc2: ti.f32,
-           beta: ti.f32, edt: ti.f32) -> ti.i32:
+def face_y(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, L: ti.i32, sc: ti.f32,
+           sc2: ti.f32, beta: ti.f32, edt: ti.f32) -> ti.i32:
     """Quanta moved from (i, j+1) to (i, j) across their face (negative: the other way)."""
     j1 = (j + 1) % L
-    return _face_quanta(f[i, j1] - f[i, j], slope2_y(f, i, j, L), sc, sc2, beta, edt)
+    return _face_quanta(f[r, i, j1] - f[r, i, j], slope2_y(f, r, i, j, L), sc, sc2, beta, edt)
 
 
 @ti.func
@@ -83,49 +84,67 @@ def _face_quanta(dq: ti.i32, s2: ti.f32, sc: ti.f32, sc2: ti.f32, beta: ti.f32,
 
 
 @ti.func
-def _count_steep(s: ti.template(), f: ti.template(), stop2: ti.f32):
-    L = f.shape[0]
-    for i, j in f:
-        c = 0
-        if slope2_x(f, i, j, L) > stop2:
-            c += 1
-        if slope2_y(f, i, j, L) > stop2:
-            c += 1
-        if c > 0:
-            s.active[None] += c
+def _steep(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, L: ti.i32, stop2: ti.f32) -> ti.i32:
+    """Number of faces of site (i, j) (its +x and +y faces) steeper than the stop slope."""
+    c = 0
+    if slope2_x(f, r, i, j, L) > stop2:
+        c += 1
+    if slope2_y(f, r, i, j, L) > stop2:
+        c += 1
+    return c
 
 
 @ti.func
 def _sweep(s: ti.template(), src: ti.template(), dst: ti.template(), sc: ti.f32,
            sc2: ti.f32, stop2: ti.f32, beta: ti.f32, edt: ti.f32):
-    L = src.shape[0]
-    s.active[None] = 0
-    _count_steep(s, src, stop2)
-    if s.active[None] > 0:
-        s.sweeps[None] += 1
-    for i, j in src:
-        if s.active[None] > 0:
-            im = (i + L - 1) % L
-            jm = (j + L - 1) % L
-            gain = (face_x(src, i, j, L, sc, sc2, beta, edt)
-                    - face_x(src, im, j, L, sc, sc2, beta, edt)
-                    + face_y(src, i, j, L, sc, sc2, beta, edt)
-                    - face_y(src, i, jm, L, sc, sc2, beta, edt))
-            dst[i, j] = src[i, j] + gain
-        else:
-            dst[i, j] = src[i, j]
+    """One sweep src -> dst of every replica not yet relaxed.
+
+    A replica whose input has no steep face copies it and is marked relaxed;
+    later sweeps skip it (its src and dst buffers are then equal)."""
+    L = src.shape[1]
+    for r in s.seed:
+        s.active[r] = 0
+    for r, i, j in src:
+        # Once a steep face is known the rest of the replica need not look.
+        if s.relaxed[r] == 0 and s.active[r] == 0:
+            if _steep(src, r, i, j, L, stop2) > 0:
+                s.active[r] = 1
+    for r in s.seed:
+        if s.relaxed[r] == 0 and s.active[r] != 0:
+            s.sweeps[r] += 1
+    for r, i, j in src:
+        if s.relaxed[r] == 0:
+            if s.active[r] != 0:
+                im = (i + L - 1) % L
+                jm = (j + L - 1) % L
+                gain = (face_x(src, r, i, j, L, sc, sc2, beta, edt)
+                        - face_x(src, r, im, j, L, sc, sc2, beta, edt)
+                        + face_y(src, r, i, j, L, sc, sc2, beta, edt)
+                        - face_y(src, r, i, jm, L, sc, sc2, beta, edt))
+                dst[r, i, j] = src[r, i, j] + gain
+            else:
+                dst[r, i, j] = src[r, i, j]
+    s.unrelaxed[None] = 0
+    for r in s.seed:
+        if s.relaxed[r] == 0 and s.active[r] == 0:
+            s.relaxed[r] = 1
+        if s.relaxed[r] == 0:
+            s.unrelaxed[None] += 1
 
 
 @ti.kernel
 def reset(s: ti.template()):
-    s.sweeps[None] = 0
-    s.active[None] = 0
+    for r in s.seed:
+        s.sweeps[r] = 0
+        s.active[r] = 0
+        s.relaxed[r] = 0
+    s.unrelaxed[None] = s.seed.shape[0]
 
 
 @ti.kernel
 def sweep_pair(s: ti.template(), sc: ti.f32, stop2: ti.f32, beta: ti.f32, edt: ti.f32):
-    """Two Jacobi sweeps, nq -> nq2 -> nq; `active` then counts steep faces
-    left in the input of the second sweep."""
+    """Two Jacobi sweeps, nq -> nq2 -> nq; `unrelaxed` then counts the replicas
+    that still had a steep face in the input of the second sweep."""
     sc2 = sc * sc
     _sweep(s, s.nq, s.nq2, sc, sc2, stop2, beta, edt)
     _sweep(s, s.nq2, s.nq, sc, sc2, stop2, beta, edt)
@@ -133,7 +152,9 @@ def sweep_pair(s: ti.template(), sc: ti.f32, stop2: ti.f32, beta: ti.f32, edt: t
 
 @ti.kernel
 def count_steep(s: ti.template(), stop2: ti.f32) -> ti.i32:
-    """Faces of the current density steeper than the stop slope."""
-    s.active[None] = 0
-    _count_steep(s, s.nq, stop2)
-    return s.active[None]
+    """Faces of the current density (all replicas) steeper than the stop slope."""
+    L = s.nq.shape[1]
+    total = 0
+    for r, i, j in s.nq:
+        total += _steep(s.nq, r, i, j, L, stop2)
+    return total

@@ -9,39 +9,60 @@ of h (exact for a ballistic arc), the landing speed is interpolated linearly
 (also exact for a ballistic arc), and the site bounces there (hop.bounce).
 
 `steps` advances `nsteps` RK4 steps in one kernel launch (unrolled at compile
-time). A step in which nothing flies changes nothing, so the result does not
-depend on how often the host checks `flying_count`.
+time) for every replica of the State. A step in which nothing flies changes
+nothing, so the result does not depend on how often the host checks
+`flying_total`, nor on which other replicas share the launch.
 """
 
 import taichi as ti
 
-from . import hop, rng
+from . import hop
 from .lattice import laplacian
 
 BISECTIONS = 40  # root of the landing cubic to f32 resolution
 
 
 @ti.kernel
-def launch(s: ti.template(), seed: ti.u32, shake: ti.i32, gamma: ti.f32, xi: ti.f32,
-           n0sq: ti.f32, n1sq: ti.f32):
-    """The layer hits the resting plate with speed gamma and rebounds (first bounce)."""
-    seed_key = rng.key(seed, ti.u32(rng.STREAM_HOP))
-    s.t_settle[None] = 0.0
-    s.steps_needed[None] = 0
-    s.rmax_max[None] = 0.0
-    s.flying_count[None] = 0
-    for i in s.row_bounces:
-        s.row_bounces[i] = 0
-        s.row_hops[i] = 0
-    for i, j in s.nq:
-        s.nbounce[i, j] = 0
-        s.pending[i, j] = 0
-        hop.bounce(s, i, j, gamma, 0.0, 0.0, -1, xi, n0sq, n1sq)
-    for i, j in s.nq:
-        hop.scatter_site(s, i, j, seed_key, shake)
-    for i, j in s.nq:
-        if s.flying[i, j] != 0:
-            s.flying_count[None] += 1
+def launch(s: ti.template(), shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+    """Every replica's layer hits the resting plate with its speed gamma and
+    rebounds (first bounce)."""
+    for r in s.seed:
+        s.t_settle[r] = 0.0
+        s.steps_needed[r] = 0
+        s.rmax_max[r] = 0.0
+    for r, i in s.row_bounces:
+        s.row_bounces[r, i] = 0
+        s.row_hops[r, i] = 0
+    for r, i, j in s.nq:
+        s.nbounce[r, i, j] = 0
+        s.pending[r, i, j] = 0
+        hop.bounce(s, r, i, j, s.gamma[r], 0.0, 0.0, -1, xi, n0sq, n1sq)
+    for r, i, j in s.nq:
+        hop.scatter_site(s, r, i, j, shake)
+    _count_flying(s)
+
+
+@ti.func
+def _count_flying(s: ti.template()):
+    """flying_count per replica, their total, and which replicas are busy.
+
+    Rows are counted serially and then summed, so no two threads ever add to
+    the same counter (per-replica atomics would contend on every site)."""
+    L = s.nq.shape[1]
+    for r, i in s.row_flying:
+        c = 0
+        for j in range(L):
+            if s.flying[r, i, j] != 0:
+                c += 1
+        s.row_flying[r, i] = c
+    s.flying_total[None] = 0
+    for r in s.seed:
+        c = 0
+        for i in range(L):
+            c += s.row_flying[r, i]
+        s.flying_count[r] = c
+        s.busy[r] = 1 if c > 0 else 0
+        s.flying_total[None] += c
 
 
 @ti.func
@@ -69,61 +90,65 @@ def _land_fraction(h0: ti.f32, m0: ti.f32, h1: ti.f32, m1: ti.f32) -> ti.f32:
 
 @ti.kernel
 def steps(s: ti.template(), nsteps: ti.template(), step0: ti.i32, dt: ti.f32, nu: ti.f32,
-          seed: ti.u32, shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
-    """Advance `nsteps` RK4 steps starting at step index `step0` (t = step0 dt)."""
-    L = s.nq.shape[0]
-    seed_key = rng.key(seed, ti.u32(rng.STREAM_HOP))
+          shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+    """Advance `nsteps` RK4 steps starting at step index `step0` (t = step0 dt).
+
+    Replicas in which nothing flew at the start are skipped: their steps would
+    be exact no-ops."""
+    L = s.nq.shape[1]
     half = 0.5 * dt
     sixth = dt / 6.0
     for k in ti.static(range(nsteps)):
         # Stage 1, and lift-off of resting sites pulled up by their neighbours.
-        for i, j in s.u:
-            if s.flying[i, j] == 0:
-                if nu * laplacian(s.u, i, j, L) - 1.0 > 0.0:
-                    s.flying[i, j] = ti.i8(1)
-            if s.flying[i, j] != 0:
-                k1 = nu * laplacian(s.u, i, j, L) - 1.0
-                s.acc_u[i, j] = k1
-                s.acc_h[i, j] = s.u[i, j]
-                s.ua[i, j] = s.u[i, j] + half * k1
-            else:
-                s.ua[i, j] = 0.0
-        for i, j in s.u:
-            if s.flying[i, j] != 0:
-                k2 = nu * laplacian(s.ua, i, j, L) - 1.0
-                s.acc_u[i, j] += 2.0 * k2
-                s.acc_h[i, j] += 2.0 * s.ua[i, j]
-                s.ub[i, j] = s.u[i, j] + half * k2
-            else:
-                s.ub[i, j] = 0.0
-        for i, j in s.u:
-            if s.flying[i, j] != 0:
-                k3 = nu * laplacian(s.ub, i, j, L) - 1.0
-                s.acc_u[i, j] += 2.0 * k3
-                s.acc_h[i, j] += 2.0 * s.ub[i, j]
-                s.ua[i, j] = s.u[i, j] + dt * k3
-            else:
-                s.ua[i, j] = 0.0
+        for r, i, j in s.u:
+            if s.busy[r] != 0:
+                if s.flying[r, i, j] == 0:
+                    if nu * laplacian(s.u, r, i, j, L) - 1.0 > 0.0:
+                        s.flying[r, i, j] = ti.i8(1)
+                if s.flying[r, i, j] != 0:
+                    k1 = nu * laplacian(s.u, r, i, j, L) - 1.0
+                    s.acc_u[r, i, j] = k1
+                    s.acc_h[r, i, j] = s.u[r, i, j]
+                    s.ua[r, i, j] = s.u[r, i, j] + half * k1
+                else:
+                    s.ua[r, i, j] = 0.0
+        for r, i, j in s.u:
+            if s.busy[r] != 0:
+                if s.flying[r, i, j] != 0:
+                    k2 = nu * laplacian(s.ua, r, i, j, L) - 1.0
+                    s.acc_u[r, i, j] += 2.0 * k2
+                    s.acc_h[r, i, j] += 2.0 * s.ua[r, i, j]
+                    s.ub[r, i, j] = s.u[r, i, j] + half * k2
+                else:
+                    s.ub[r, i, j] = 0.0
+        for r, i, j in s.u:
+            if s.busy[r] != 0:
+                if s.flying[r, i, j] != 0:
+                    k3 = nu * laplacian(s.ub, r, i, j, L) - 1.0
+                    s.acc_u[r, i, j] += 2.0 * k3
+                    s.acc_h[r, i, j] += 2.0 * s.ub[r, i, j]
+                    s.ua[r, i, j] = s.u[r, i, j] + dt * k3
+                else:
+                    s.ua[r, i, j] = 0.0
         # Stage 4, the update, and landing. Only this site's own u, h, nq are
         # written here; neighbours read ua only.
-        s.flying_count[None] = 0
-        for i, j in s.u:
-            if s.flying[i, j] != 0:
-                k4 = nu * laplacian(s.ua, i, j, L) - 1.0
-                u0 = s.u[i, j]
-                h0 = s.h[i, j]
-                u1 = u0 + sixth * (s.acc_u[i, j] + k4)
-                h1 = h0 + sixth * (s.acc_h[i, j] + s.ua[i, j])
+        for r, i, j in s.u:
+            if s.busy[r] != 0 and s.flying[r, i, j] != 0:
+                k4 = nu * laplacian(s.ua, r, i, j, L) - 1.0
+                u0 = s.u[r, i, j]
+                h0 = s.h[r, i, j]
+                u1 = u0 + sixth * (s.acc_u[r, i, j] + k4)
+                h1 = h0 + sixth * (s.acc_h[r, i, j] + s.ua[r, i, j])
                 if h1 < 0.0:
                     th = _land_fraction(h0, dt * u0, h1, dt * u1)
                     u_land = u0 + th * (u1 - u0)
                     t_event = (ti.cast(step0 + k, ti.f32) + th) * dt
-                    hop.bounce(s, i, j, ti.abs(u_land), (1.0 - th) * dt, t_event,
+                    hop.bounce(s, r, i, j, ti.abs(u_land), (1.0 - th) * dt, t_event,
                                step0 + k, xi, n0sq, n1sq)
                 else:
-                    s.u[i, j] = u1
-                    s.h[i, j] = h1
-                if s.flying[i, j] != 0:
-                    s.flying_count[None] += 1
-        for i, j in s.nq:
-            hop.scatter_site(s, i, j, seed_key, shake)
+                    s.u[r, i, j] = u1
+                    s.h[r, i, j] = h1
+        for r, i, j in s.nq:
+            if s.busy[r] != 0:
+                hop.scatter_site(s, r, i, j, shake)
+    _count_flying(s)

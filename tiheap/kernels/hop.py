@@ -23,39 +23,39 @@ def alpha(n: ti.f32, n0sq: ti.f32, n1sq: ti.f32) -> ti.f32:
 
 
 @ti.func
-def bounce(s: ti.template(), i: ti.i32, j: ti.i32, speed: ti.f32, tau: ti.f32,
+def bounce(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, speed: ti.f32, tau: ti.f32,
            t_event: ti.f32, step: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
-    """Site (i, j) hits the plate with `speed` at time `t_event`, in RK4 step
+    """Site (i, j) of replica r hits the plate with `speed` at time `t_event`, in RK4 step
     `step` (-1: the launch).
 
     `tau` is what is left of the current time step after the impact; a site
     that rebounds flies it ballistically (so that with nu = 0 flights are
     exact), a site that settles rests at h = u = 0.
     """
-    n = ti.cast(s.nq[i, j], ti.f32) * INV_Q
+    n = ti.cast(s.nq[r, i, j], ti.f32) * INV_Q
     ur = alpha(n, n0sq, n1sq) * speed
     rmax = xi * ur * ur
     if rmax < 1.0:
-        s.flying[i, j] = ti.i8(0)
-        s.h[i, j] = 0.0
-        s.u[i, j] = 0.0
-        ti.atomic_max(s.t_settle[None], t_event)
-        ti.atomic_max(s.steps_needed[None], step + 1)  # steps 0..step were needed
+        s.flying[r, i, j] = ti.i8(0)
+        s.h[r, i, j] = 0.0
+        s.u[r, i, j] = 0.0
+        ti.atomic_max(s.t_settle[r], t_event)
+        ti.atomic_max(s.steps_needed[r], step + 1)  # steps 0..step were needed
     else:
-        s.flying[i, j] = ti.i8(1)
-        s.pending[i, j] = s.nq[i, j]
-        s.nq[i, j] = 0
-        s.rmax[i, j] = rmax
-        s.h[i, j] = ur * tau - 0.5 * tau * tau
-        s.u[i, j] = ur - tau
-        s.nbounce[i, j] += 1
-        s.row_bounces[i] += 1
-        ti.atomic_max(s.rmax_max[None], rmax)
+        s.flying[r, i, j] = ti.i8(1)
+        s.pending[r, i, j] = s.nq[r, i, j]
+        s.nq[r, i, j] = 0
+        s.rmax[r, i, j] = rmax
+        s.h[r, i, j] = ur * tau - 0.5 * tau * tau
+        s.u[r, i, j] = ur - tau
+        s.nbounce[r, i, j] += 1
+        s.row_bounces[r, i] += 1
+        ti.atomic_max(s.rmax_max[r], rmax)
 
 
 @ti.func
-def scatter_site(s: ti.template(), i: ti.i32, j: ti.i32, seed_key: ti.u32, shake: ti.i32):
-    """Redistribute the pending mass of site (i, j), then count its hops.
+def scatter_site(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, shake: ti.i32):
+    """Redistribute the pending mass of site (i, j) of replica r, then count its hops.
 
     Displacement: R uniform in [0, Rmax) and a uniformly random direction,
     each component of (R cos phi, R sin phi) truncated toward zero. The
@@ -63,11 +63,12 @@ def scatter_site(s: ti.template(), i: ti.i32, j: ti.i32, seed_key: ti.u32, shake
     and sqrt, all correctly rounded, so the NumPy reference gets the same
     bits; sin/cos differ between libraries).
     """
-    m = s.pending[i, j]
+    m = s.pending[r, i, j]
     if m > 0:
-        L = s.nq.shape[0]
-        rmax = s.rmax[i, j]
-        nb = s.nbounce[i, j] - 1  # index of the bounce that set this mass aside
+        L = s.nq.shape[1]
+        seed_key = rng.key(s.seed[r], ti.u32(rng.STREAM_HOP))
+        rmax = s.rmax[r, i, j]
+        nb = s.nbounce[r, i, j] - 1  # index of the bounce that set this mass aside
         k = rng.combine(rng.combine(seed_key, ti.cast(shake, ti.u32)),
                         ti.cast(i * L + j, ti.u32))
         k = rng.combine(k, ti.cast(nb, ti.u32))
@@ -78,7 +79,7 @@ def scatter_site(s: ti.template(), i: ti.i32, j: ti.i32, seed_key: ti.u32, shake
             mass = Q if p < npackets - 1 else left
             if mass > 0:
                 kp = rng.combine(k, ti.cast(p, ti.u32))
-                r = rng.uniform01(rng.combine(kp, ti.u32(0))) * rmax
+                radius = rng.uniform01(rng.combine(kp, ti.u32(0))) * rmax
                 cx = 1.0
                 cy = 0.0
                 for a in range(MAX_ATTEMPTS):
@@ -90,12 +91,12 @@ def scatter_site(s: ti.template(), i: ti.i32, j: ti.i32, seed_key: ti.u32, shake
                         cx = x / rr
                         cy = y / rr
                         break
-                di = ti.cast(r * cx, ti.i32)  # truncation toward zero
-                dj = ti.cast(r * cy, ti.i32)
+                di = ti.cast(radius * cx, ti.i32)  # truncation toward zero
+                dj = ti.cast(radius * cy, ti.i32)
                 ti2 = (i + di) % L
                 tj2 = (j + dj) % L
-                ti.atomic_add(s.nq[ti2, tj2], mass)
+                ti.atomic_add(s.nq[r, ti2, tj2], mass)
                 if di != 0 or dj != 0:
                     hops += 1
-        s.pending[i, j] = 0
-        s.row_hops[i] += hops
+        s.pending[r, i, j] = 0
+        s.row_hops[r, i] += hops

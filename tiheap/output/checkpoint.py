@@ -64,7 +64,7 @@ def write(directory: Path, sim: Simulation, arch: str) -> Path:
 
     directory.mkdir(parents=True, exist_ok=True)
     k = sim.k
-    nq = sim.state.nq.to_numpy()
+    nq = sim.quanta()
     return _write_arrays(directory, k, nq, sim.params, __version__, arch)
 
 

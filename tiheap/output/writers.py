@@ -197,5 +197,5 @@ class FinalStateWriter(Callback):
         a = sim.arrays()
         buf = io.BytesIO()
         np.savez_compressed(buf, n=a["n"], h=a["h"], u=a["u"], k=np.int64(sim.k),
-                            nq=sim.state.nq.to_numpy())
+                            nq=sim.quanta())
         atomic_write(self.path, buf.getvalue())

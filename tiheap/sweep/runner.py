@@ -170,12 +170,13 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
     from distributed import as_completed
     from tqdm import tqdm
 
-    from .task import run_one
+    from .grouping import group_runs
+    from .task import run_batch, run_one
 
     bar = tqdm(total=result.total, initial=len(result.skipped), unit="run", desc="sweep",
                dynamic_ncols=True, file=sys.stderr, disable=not progress, smoothing=0.1)
     token = uuid.uuid4().hex[:8]
-    meta: dict[str, tuple[RunSpec, int]] = {}
+    meta: dict[str, tuple[list[RunSpec], int]] = {}
 
     def note(msg: str) -> None:
         # Above the bar when there is one; else a warning the caller can silence.
@@ -188,31 +189,51 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
         client = _client(stack, scheduler, workers, len(todo))
         _warn_threads(client, note)
 
-        def submit(run: RunSpec, attempt: int):
-            key = f"tiheap-{run.run_id}-{token}-{attempt}"
-            meta[key] = (run, attempt)
-            return client.submit(run_one, run.params.to_dict(), run.run_id, str(store_path),
-                                 spec.snapshots.ks(run.params.shakes), spec.arch,
-                                 spec.threads, run.coords, key=key, pure=False, retries=0)
+        def submit(group: list[RunSpec], attempt: int):
+            key = f"tiheap-{group[0].run_id}-{token}-{attempt}"
+            if len(group) > 1:
+                key += f"-batch{len(group)}"
+            meta[key] = (group, attempt)
+            ks = spec.snapshots.ks(group[0].params.shakes)
+            if len(group) == 1:
+                run = group[0]
+                return client.submit(run_one, run.params.to_dict(), run.run_id,
+                                     str(store_path), ks, spec.arch, spec.threads, run.coords,
+                                     key=key, pure=False, retries=0)
+            runs = [{"params": r.params.to_dict(), "run_id": r.run_id, "coords": r.coords}
+                    for r in group]
+            return client.submit(run_batch, runs, str(store_path), ks, spec.arch,
+                                 spec.threads, key=key, pure=False,
+                                 retries=0)
 
-        pending = as_completed([submit(r, 1) for r in todo])
+        def failed(run: RunSpec, attempt: int, error: str, tb: str) -> None:
+            if attempt <= retries:
+                note(f"tiheap sweep: {run.run_id} failed ({error}); retrying")
+                pending.add(submit([run], attempt + 1))  # a retry runs alone
+            else:
+                result.failed.append(RunFailure(run.run_id, run.coords, error, attempt, tb))
+                bar.update(1)
+                bar.set_postfix(failed=len(result.failed))
+
+        tasks = group_runs(todo, spec.batch, _slots(client))
+        pending = as_completed([submit(g, 1) for g in tasks])
         try:
             for fut in pending:
-                run, attempt = meta.pop(fut.key)
+                group, attempt = meta.pop(fut.key)
                 if fut.status == "finished":
-                    result.done.append(run.run_id)
-                    result.summaries[run.run_id] = fut.result()
-                    bar.update(1)
+                    outcomes = fut.result()
+                    outcomes = outcomes if len(group) > 1 else [outcomes]
+                    for run, out in zip(group, outcomes, strict=True):
+                        if "error" in out:
+                            failed(run, attempt, out["error"], out.get("traceback", ""))
+                        else:
+                            result.done.append(run.run_id)
+                            result.summaries[run.run_id] = out
+                            bar.update(1)
                 else:
                     error, tb = _describe(fut)
-                    if attempt <= retries:
-                        note(f"tiheap sweep: {run.run_id} failed ({error}); retrying")
-                        pending.add(submit(run, attempt + 1))
-                    else:
-                        result.failed.append(RunFailure(run.run_id, run.coords, error,
-                                                        attempt, tb))
-                        bar.update(1)
-                        bar.set_postfix(failed=len(result.failed))
+                    for run in group:
+                        failed(run, attempt, error, tb)
                 fut.release()
         except BaseException:
             # Ctrl-C or a lost scheduler: cancel what is queued; what finished
@@ -222,6 +243,15 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
             raise
         finally:
             bar.close()
+
+
+def _slots(client: Any) -> int:
+    """Tasks the cluster runs at once (its worker threads); 1 if unknown."""
+    try:
+        info = client.scheduler_info()["workers"]
+        return max(1, sum(int(w.get("nthreads", 1)) for w in info.values()))
+    except Exception:
+        return 1
 
 
 def _describe(fut: Any) -> tuple[str, str]:

@@ -19,6 +19,7 @@ A sweep file looks like::
     [run]             # optional: where the kernels run inside each task
     arch = "cpu"
     threads = 1
+    batch = "auto"    # runs per task in one batch of replicas; 1: never batch
 
 Everything is validated here, before any worker starts: each run's `Params`
 is built (so an invalid value in any combination is a `ParameterError` naming
@@ -41,7 +42,7 @@ from ..params import Params, names, read_toml
 #: Top-level tables a sweep file may have.
 TABLES = ("base", "axes", "snapshots", "run")
 #: Keys of the optional [run] table and their defaults.
-RUN_DEFAULTS: dict[str, Any] = {"arch": "cpu", "threads": 1}
+RUN_DEFAULTS: dict[str, Any] = {"arch": "cpu", "threads": 1, "batch": "auto"}
 #: Default number of log-spaced snapshots per run.
 DEFAULT_LOG_SNAPSHOTS = 10
 #: Length of the parameter hash in a run id (hex digits, 40 bits).
@@ -105,6 +106,7 @@ class SweepSpec:
     snapshots: SnapshotSpec = field(default_factory=SnapshotSpec)
     arch: str = "cpu"
     threads: int = 1
+    batch: int | str = "auto"
     source: Path | None = None
 
     @property
@@ -132,7 +134,7 @@ class SweepSpec:
             "base": dict(self.base),
             "axes": {k: list(v) for k, v in self.axes.items()},
             "snapshots": self.snapshots.to_dict(),
-            "run": {"arch": self.arch, "threads": self.threads},
+            "run": {"arch": self.arch, "threads": self.threads, "batch": self.batch},
         }
 
     @classmethod
@@ -176,8 +178,12 @@ def parse_spec(data: dict[str, Any], source: str | Path | None = None) -> SweepS
     th = run["threads"]
     if isinstance(th, bool) or not isinstance(th, int) or th < 1:
         raise UserError(f"{where}: run.threads must be a positive integer, got {th!r}")
+    b = run["batch"]
+    if not (b == "auto" or (isinstance(b, int) and not isinstance(b, bool) and b >= 1)):
+        raise UserError(f"{where}: run.batch must be \"auto\" or a positive integer (the most "
+                        f"runs simulated together in one task; 1: never batch), got {b!r}")
     spec = SweepSpec(base=base, axes=axes, snapshots=snapshots, arch=run["arch"].lower(),
-                     threads=th, source=Path(source) if source is not None else None)
+                     threads=th, batch=b, source=Path(source) if source is not None else None)
     if snapshots.mode == "at":
         k_max = max(p.params.shakes for p in spec.runs())
         if max(snapshots.value, default=0) > k_max:

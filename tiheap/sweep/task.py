@@ -74,7 +74,7 @@ def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
              snapshot_ks: list[int], arch: str, threads: int | None,
              coords: dict[str, Any] | None) -> dict[str, Any]:
     t0 = time.perf_counter()
-    from .. import __version__, backend
+    from .. import backend
     from ..params import Params
     from . import store
 
@@ -83,18 +83,98 @@ def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
     store.delete_partial(store_path, run_id)
     params = Params.from_dict(dict(params_dict))
     running = backend.init(arch, threads)
-    from ..simulation import SERIES_COLUMNS, Simulation
+    from ..simulation import Simulation
 
     snaps = _Snapshots(snapshot_ks)
     with Simulation(params, [snaps]) as sim:
         records = sim.run()
+    return _write(store_path, run_id, params, coords, records, snaps.k, snaps.frames,
+                  running, t0, batch=1)
+
+
+def run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[int],
+              arch: str = "cpu", threads: int | None = 1) -> list[dict[str, Any]]:
+    """Simulate several runs of a sweep in one `Batch` and write each one's group.
+
+    `runs` are dicts with params, run_id and coords; the runs must differ only
+    in seed, gamma, nbar and delta. Returns one outcome per run: its summary,
+    or ``{"run_id", "error", "traceback"}`` when it failed. When the batch as a
+    whole fails (a guard tripped in one replica), every run is done again on
+    its own, so the good ones still land and the bad one reports its own error.
+    """
+    with _TAICHI_LOCK:
+        try:
+            return _run_batch(runs, store_path, snapshot_ks, arch, threads)
+        except Exception:  # noqa: BLE001 - each run is retried alone below
+            pass
+        outcomes = []
+        for run in runs:
+            try:
+                outcomes.append(_run_one(run["params"], run["run_id"], store_path, snapshot_ks,
+                                         arch, threads, run.get("coords")))
+            except Exception as e:  # noqa: BLE001 - reported per run to the driver
+                import traceback
+
+                outcomes.append({"run_id": run["run_id"],
+                                 "error": f"{type(e).__name__}: {' '.join(str(e).split())}",
+                                 "traceback": traceback.format_exc()})
+        return outcomes
+
+
+def _run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[int],
+               arch: str, threads: int | None) -> list[dict[str, Any]]:
+    t0 = time.perf_counter()
+    from .. import backend
+    from ..params import Params
+    from . import store
+
+    outcomes: dict[str, dict[str, Any]] = {}
+    todo = []
+    for run in runs:
+        if store.run_status(store_path, run["run_id"]) == store.COMPLETE:
+            outcomes[run["run_id"]] = {"run_id": run["run_id"], "status": "exists",
+                                       "wall_s": 0.0}
+        else:
+            store.delete_partial(store_path, run["run_id"])
+            todo.append(run)
+    if todo:
+        params = [Params.from_dict(dict(run["params"])) for run in todo]
+        running = backend.init(arch, threads)
+        from ..batch import Batch
+
+        ks = set(int(k) for k in snapshot_ks)
+        snap_k: list[int] = []
+        frames: list[np.ndarray] = []  # (R, L, L) per snapshot shake
+
+        def keep(batch: Batch, k: int) -> None:
+            if k in ks:
+                snap_k.append(k)
+                frames.append(batch.density().astype(np.float32))
+
+        with Batch(params) as batch:
+            records = batch.run(on_shake=keep)
+        for r, run in enumerate(todo):
+            outcomes[run["run_id"]] = _write(
+                store_path, run["run_id"], params[r], run.get("coords"), records[r], snap_k,
+                [f[r] for f in frames], running, t0, batch=len(todo))
+    return [outcomes[run["run_id"]] for run in runs]
+
+
+def _write(store_path: str, run_id: str, params: Any, coords: dict[str, Any] | None,
+           records: list, snap_k: list[int], frames: list[np.ndarray], running: Any,
+           t0: float, batch: int) -> dict[str, Any]:
+    """Write one run's group (series, snapshots, attributes); returns its summary."""
+    from .. import __version__
+    from ..simulation import SERIES_COLUMNS
+    from . import store
+
     # Per-shake wall time is kept too (not reproducible, but it is what a
     # performance look at a sweep needs), whether or not it is a series column.
     cols = list(SERIES_COLUMNS) + (["wall_s"] if "wall_s" not in SERIES_COLUMNS else [])
     series = {c: np.asarray([getattr(r, c) for r in records]) for c in cols}
     L = params.L
-    frames = np.stack(snaps.frames) if snaps.frames else np.zeros((0, L, L), np.float32)
-    wall = time.perf_counter() - t0
+    snaps = np.stack(frames) if frames else np.zeros((0, L, L), np.float32)
+    wall = (time.perf_counter() - t0) / batch  # a batched run's share of the batch
     attrs = {
         "params": params.to_dict(),
         "coords": dict(coords or {}),
@@ -102,11 +182,12 @@ def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
         "git_revision": _git_revision(),
         "arch": running.name,
         "threads": running.threads or 0,
+        "batch": batch,  # replicas simulated together with this run (1: alone)
         "wall_s": wall,
         "shake_wall_s": float(sum(r.wall_s for r in records[1:])),
     }
     status = store.write_run(store_path, run_id, store.RunData(
-        series=series, snapshots=frames, snapshot_k=np.asarray(snaps.k, np.int64), attrs=attrs))
+        series=series, snapshots=snaps, snapshot_k=np.asarray(snap_k, np.int64), attrs=attrs))
     return {"run_id": run_id, "status": status, "wall_s": time.perf_counter() - t0,
             "arch": running.describe(), "shakes": records[-1].k, "V_final": records[-1].V,
-            "host": os.uname().nodename, "pid": os.getpid()}
+            "host": os.uname().nodename, "pid": os.getpid(), "batch": batch}

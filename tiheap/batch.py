@@ -1,0 +1,118 @@
+"""Batched replicas: R runs that differ only in seed, gamma, nbar or delta,
+advanced together in one State so that every kernel launch serves all of
+them (the per-launch overhead is paid once, not R times).
+
+Each replica gives bit for bit the records and density of the same run done
+alone: every random number is a hash of (seed, shake, site, bounce, packet),
+replicas never read each other's sites, a replica whose flight has ended is
+skipped until the next shake, and each replica's avalanche stops at its own
+convergence.
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from . import backend
+from .errors import ParameterError
+from .params import QUANTA_PER_GRAIN, Params
+from .simulation import ShakeRecord, advance, observe_replicas
+
+#: What may differ between the replicas of one batch.
+REPLICA_FIELDS = ("seed", "gamma", "nbar", "delta")
+
+
+def batch_key(p: Params) -> tuple:
+    """Runs with equal keys can share a batch: everything but REPLICA_FIELDS."""
+    d = p.to_dict()
+    return tuple(sorted((k, v) for k, v in d.items() if k not in REPLICA_FIELDS))
+
+
+def check_batchable(params: Sequence[Params]) -> None:
+    """Raise ParameterError unless the runs differ only in REPLICA_FIELDS."""
+    if not params:
+        raise ParameterError("a batch needs at least one run")
+    first = params[0].to_dict()
+    for n, p in enumerate(params[1:], start=1):
+        diff = sorted(k for k, v in p.to_dict().items()
+                      if k not in REPLICA_FIELDS and v != first[k])
+        if diff:
+            raise ParameterError(
+                f"run {n} of the batch differs from run 0 in {', '.join(diff)}; the runs "
+                f"of one batch may differ only in {', '.join(REPLICA_FIELDS)}")
+
+
+class Batch:
+    """R runs advanced together; `records[r]` are replica r's ShakeRecords.
+
+    Starts Taichi on the CPU if nothing started it yet.
+    """
+
+    def __init__(self, params: Sequence[Params]) -> None:
+        params = tuple(params)
+        check_batchable(params)
+        self.params = params
+        self.R = len(params)
+        self.arch = backend.current() or backend.init("cpu")
+        from . import state as _state
+        from .kernels import observe
+
+        p0 = params[0]
+        self.state = _state.acquire(p0.L, self.R)
+        self._finalizer = weakref.finalize(self, _state.release, self.state)
+        self.state.set_replicas([p.seed for p in params], [p.gamma for p in params],
+                                [p.nbar for p in params], [p.delta for p in params])
+        observe.init_layer(self.state)
+        self.k = 0
+        self.phase_seconds: dict[str, float] = {}
+        first = observe_replicas(self.state, 0, None, None, 0.0)
+        self.mass0 = np.array([round(r.mass * QUANTA_PER_GRAIN) for r in first], np.int64)
+        self.records: list[list[ShakeRecord]] = [[r] for r in first]
+
+    def close(self) -> None:
+        """Release the lattice fields for reuse by a later Batch of the same shape."""
+        self._finalizer()
+
+    def __enter__(self) -> Batch:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def density(self) -> np.ndarray:
+        """Densities in grains, shape (R, L, L)."""
+        return self.state.n_numpy()
+
+    def shake(self) -> list[ShakeRecord]:
+        """One shake of every replica; returns their records."""
+        t0 = time.perf_counter()
+        k = self.k + 1
+        steps = advance(self.state, self.params[0], k, self._lap)
+        self.k = k
+        recs = observe_replicas(self.state, k, self.mass0, steps,
+                                wall=(time.perf_counter() - t0) / self.R)
+        for r, rec in enumerate(recs):
+            self.records[r].append(rec)
+        return recs
+
+    def run(self, shakes: int | None = None,
+            on_shake: Callable[[Batch, int], None] | None = None) -> list[list[ShakeRecord]]:
+        """Advance to shake `shakes` (default: params.shakes); `on_shake(batch, k)`
+        is called at k = 0 and after every shake."""
+        last = self.params[0].shakes if shakes is None else shakes
+        if on_shake is not None and self.k == 0:
+            on_shake(self, 0)
+        while self.k < last:
+            self.shake()
+            if on_shake is not None:
+                on_shake(self, self.k)
+        return self.records
+
+    def _lap(self, phase: str, since: float) -> float:
+        now = time.perf_counter()
+        self.phase_seconds[phase] = self.phase_seconds.get(phase, 0.0) + now - since
+        return now

@@ -1,0 +1,52 @@
+"""Which runs of a sweep share a task: batches of replicas where they pay.
+
+Runs that differ only in seed, gamma, nbar and delta can be simulated as
+replicas of one `tiheap.batch.Batch`: one kernel launch then serves all of
+them, which removes the per-launch overhead that dominates small lattices
+(see the README's performance section for the measurements behind the
+numbers below). On large lattices a single run already fills the cores and
+batching only costs memory and load balance, so "auto" leaves them alone.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from ..batch import batch_key
+from .spec import RunSpec
+
+#: "auto" batches runs with L at most this (larger ones run one per task).
+AUTO_BATCH_MAX_L = 256
+#: "auto" puts at most this many runs in one batch.
+AUTO_BATCH_MAX_R = 64
+#: No batch's lattice fields may take more than this (49 B per site and replica).
+BATCH_MAX_BYTES = 2 << 30
+BYTES_PER_SITE = 49
+
+
+def group_runs(runs: Sequence[RunSpec], batch: int | str, slots: int) -> list[list[RunSpec]]:
+    """Split `runs` into tasks: lists of runs that may share a batch.
+
+    `batch` is the most runs per task ("auto": see AUTO_BATCH_*), `slots` the
+    number of tasks the cluster runs at once; "auto" makes at least that many
+    tasks per group of compatible runs so that every worker has work. Order
+    within the sweep is kept as far as the grouping allows.
+    """
+    groups: dict[tuple, list[RunSpec]] = {}
+    for run in runs:
+        groups.setdefault(batch_key(run.params), []).append(run)
+    tasks: list[list[RunSpec]] = []
+    for members in groups.values():
+        L = members[0].params.L
+        if batch == "auto":
+            size = 1 if L > AUTO_BATCH_MAX_L else min(AUTO_BATCH_MAX_R,
+                                                     math.ceil(len(members) / max(1, slots)))
+        else:
+            size = int(batch)
+        size = max(1, min(size, BATCH_MAX_BYTES // (BYTES_PER_SITE * L * L)))
+        n_tasks = math.ceil(len(members) / size)
+        # Nearly equal chunks: 10 runs in batches of at most 4 -> 4, 3, 3.
+        bounds = [round(i * len(members) / n_tasks) for i in range(n_tasks + 1)]
+        tasks.extend(members[a:b] for a, b in zip(bounds, bounds[1:], strict=False))
+    return tasks
