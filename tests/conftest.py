@@ -88,9 +88,8 @@ def pooled_state():
 def laplacian_kernel(f: ti.template(), out: ti.template()):
     """out = the kernels' lattice Laplacian of f, fields of shape (R, L, L)
     (for tests of the coupling term)."""
-    L = f.shape[1]
     for r, i, j in f:
-        out[r, i, j] = lattice.laplacian(f, r, i, j, L)
+        out[r, i, j] = lattice.laplacian(f, r, i, j)
 
 
 def laplacian_of(u: np.ndarray) -> np.ndarray:

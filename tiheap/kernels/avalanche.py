@@ -26,6 +26,7 @@ replica relaxes the same way whichever other replicas share the launch.
 import taichi as ti
 
 from .hop import INV_Q
+from .lattice import periodic
 
 
 @ti.func
@@ -34,41 +35,45 @@ def _nf(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32) -> ti.f32:
 
 
 @ti.func
-def slope2_x(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, L: ti.i32) -> ti.f32:
+def slope2_x(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32) -> ti.f32:
     """|grad n|^2 at the face between (i, j) and (i+1, j) of replica r."""
-    i1 = (i + 1) % L
-    jp = (j + 1) % L
-    jm = (j + L - 1) % L
+    L = ti.static(f.shape[1])
+    i1 = periodic(i + 1, L)
+    jp = periodic(j + 1, L)
+    jm = periodic(j - 1, L)
     g = _nf(f, r, i1, j) - _nf(f, r, i, j)
     gt = ((_nf(f, r, i, jp) - _nf(f, r, i, jm)) + (_nf(f, r, i1, jp) - _nf(f, r, i1, jm))) * 0.25
     return g * g + gt * gt
 
 
 @ti.func
-def slope2_y(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, L: ti.i32) -> ti.f32:
+def slope2_y(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32) -> ti.f32:
     """|grad n|^2 at the face between (i, j) and (i, j+1) of replica r."""
-    j1 = (j + 1) % L
-    ip = (i + 1) % L
-    im = (i + L - 1) % L
+    L = ti.static(f.shape[1])
+    j1 = periodic(j + 1, L)
+    ip = periodic(i + 1, L)
+    im = periodic(i - 1, L)
     g = _nf(f, r, i, j1) - _nf(f, r, i, j)
     gt = ((_nf(f, r, ip, j) - _nf(f, r, im, j)) + (_nf(f, r, ip, j1) - _nf(f, r, im, j1))) * 0.25
     return g * g + gt * gt
 
 
 @ti.func
-def face_x(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, L: ti.i32, sc: ti.f32,
-           sc2: ti.f32, beta: ti.f32, edt: ti.f32) -> ti.i32:
+def face_x(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, sc: ti.f32, sc2: ti.f32,
+           beta: ti.f32, edt: ti.f32) -> ti.i32:
     """Quanta moved from (i+1, j) to (i, j) across their face (negative: the other way)."""
-    i1 = (i + 1) % L
-    return _face_quanta(f[r, i1, j] - f[r, i, j], slope2_x(f, r, i, j, L), sc, sc2, beta, edt)
+    L = ti.static(f.shape[1])
+    i1 = periodic(i + 1, L)
+    return _face_quanta(f[r, i1, j] - f[r, i, j], slope2_x(f, r, i, j), sc, sc2, beta, edt)
 
 
 @ti.func
-def face_y(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, L: ti.i32, sc: ti.f32,
-           sc2: ti.f32, beta: ti.f32, edt: ti.f32) -> ti.i32:
+def face_y(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, sc: ti.f32, sc2: ti.f32,
+           beta: ti.f32, edt: ti.f32) -> ti.i32:
     """Quanta moved from (i, j+1) to (i, j) across their face (negative: the other way)."""
-    j1 = (j + 1) % L
-    return _face_quanta(f[r, i, j1] - f[r, i, j], slope2_y(f, r, i, j, L), sc, sc2, beta, edt)
+    L = ti.static(f.shape[1])
+    j1 = periodic(j + 1, L)
+    return _face_quanta(f[r, i, j1] - f[r, i, j], slope2_y(f, r, i, j), sc, sc2, beta, edt)
 
 
 @ti.func
@@ -84,12 +89,12 @@ def _face_quanta(dq: ti.i32, s2: ti.f32, sc: ti.f32, sc2: ti.f32, beta: ti.f32,
 
 
 @ti.func
-def _steep(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, L: ti.i32, stop2: ti.f32) -> ti.i32:
+def _steep(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, stop2: ti.f32) -> ti.i32:
     """Number of faces of site (i, j) (its +x and +y faces) steeper than the stop slope."""
     c = 0
-    if slope2_x(f, r, i, j, L) > stop2:
+    if slope2_x(f, r, i, j) > stop2:
         c += 1
-    if slope2_y(f, r, i, j, L) > stop2:
+    if slope2_y(f, r, i, j) > stop2:
         c += 1
     return c
 
@@ -101,13 +106,13 @@ def _sweep(s: ti.template(), src: ti.template(), dst: ti.template(), sc: ti.f32,
 
     A replica whose input has no steep face copies it and is marked relaxed;
     later sweeps skip it (its src and dst buffers are then equal)."""
-    L = src.shape[1]
+    L = ti.static(src.shape[1])
     for r in s.seed:
         s.active[r] = 0
     for r, i, j in src:
         # Once a steep face is known the rest of the replica need not look.
         if s.relaxed[r] == 0 and s.active[r] == 0:
-            if _steep(src, r, i, j, L, stop2) > 0:
+            if _steep(src, r, i, j, stop2) > 0:
                 s.active[r] = 1
     for r in s.seed:
         if s.relaxed[r] == 0 and s.active[r] != 0:
@@ -115,12 +120,12 @@ def _sweep(s: ti.template(), src: ti.template(), dst: ti.template(), sc: ti.f32,
     for r, i, j in src:
         if s.relaxed[r] == 0:
             if s.active[r] != 0:
-                im = (i + L - 1) % L
-                jm = (j + L - 1) % L
-                gain = (face_x(src, r, i, j, L, sc, sc2, beta, edt)
-                        - face_x(src, r, im, j, L, sc, sc2, beta, edt)
-                        + face_y(src, r, i, j, L, sc, sc2, beta, edt)
-                        - face_y(src, r, i, jm, L, sc, sc2, beta, edt))
+                im = periodic(i - 1, L)
+                jm = periodic(j - 1, L)
+                gain = (face_x(src, r, i, j, sc, sc2, beta, edt)
+                        - face_x(src, r, im, j, sc, sc2, beta, edt)
+                        + face_y(src, r, i, j, sc, sc2, beta, edt)
+                        - face_y(src, r, i, jm, sc, sc2, beta, edt))
                 dst[r, i, j] = src[r, i, j] + gain
             else:
                 dst[r, i, j] = src[r, i, j]
@@ -153,8 +158,7 @@ def sweep_pair(s: ti.template(), sc: ti.f32, stop2: ti.f32, beta: ti.f32, edt: t
 @ti.kernel
 def count_steep(s: ti.template(), stop2: ti.f32) -> ti.i32:
     """Faces of the current density (all replicas) steeper than the stop slope."""
-    L = s.nq.shape[1]
     total = 0
     for r, i, j in s.nq:
-        total += _steep(s.nq, r, i, j, L, stop2)
+        total += _steep(s.nq, r, i, j, stop2)
     return total

@@ -95,7 +95,6 @@ def steps(s: ti.template(), nsteps: ti.template(), step0: ti.i32, dt: ti.f32, nu
 
     Replicas in which nothing flew at the start are skipped: their steps would
     be exact no-ops."""
-    L = s.nq.shape[1]
     half = 0.5 * dt
     sixth = dt / 6.0
     for k in ti.static(range(nsteps)):
@@ -103,10 +102,10 @@ def steps(s: ti.template(), nsteps: ti.template(), step0: ti.i32, dt: ti.f32, nu
         for r, i, j in s.u:
             if s.busy[r] != 0:
                 if s.flying[r, i, j] == 0:
-                    if nu * laplacian(s.u, r, i, j, L) - 1.0 > 0.0:
+                    if nu * laplacian(s.u, r, i, j) - 1.0 > 0.0:
                         s.flying[r, i, j] = ti.i8(1)
                 if s.flying[r, i, j] != 0:
-                    k1 = nu * laplacian(s.u, r, i, j, L) - 1.0
+                    k1 = nu * laplacian(s.u, r, i, j) - 1.0
                     s.acc_u[r, i, j] = k1
                     s.acc_h[r, i, j] = s.u[r, i, j]
                     s.ua[r, i, j] = s.u[r, i, j] + half * k1
@@ -115,7 +114,7 @@ def steps(s: ti.template(), nsteps: ti.template(), step0: ti.i32, dt: ti.f32, nu
         for r, i, j in s.u:
             if s.busy[r] != 0:
                 if s.flying[r, i, j] != 0:
-                    k2 = nu * laplacian(s.ua, r, i, j, L) - 1.0
+                    k2 = nu * laplacian(s.ua, r, i, j) - 1.0
                     s.acc_u[r, i, j] += 2.0 * k2
                     s.acc_h[r, i, j] += 2.0 * s.ua[r, i, j]
                     s.ub[r, i, j] = s.u[r, i, j] + half * k2
@@ -124,7 +123,7 @@ def steps(s: ti.template(), nsteps: ti.template(), step0: ti.i32, dt: ti.f32, nu
         for r, i, j in s.u:
             if s.busy[r] != 0:
                 if s.flying[r, i, j] != 0:
-                    k3 = nu * laplacian(s.ub, r, i, j, L) - 1.0
+                    k3 = nu * laplacian(s.ub, r, i, j) - 1.0
                     s.acc_u[r, i, j] += 2.0 * k3
                     s.acc_h[r, i, j] += 2.0 * s.ub[r, i, j]
                     s.ua[r, i, j] = s.u[r, i, j] + dt * k3
@@ -134,7 +133,7 @@ def steps(s: ti.template(), nsteps: ti.template(), step0: ti.i32, dt: ti.f32, nu
         # written here; neighbours read ua only.
         for r, i, j in s.u:
             if s.busy[r] != 0 and s.flying[r, i, j] != 0:
-                k4 = nu * laplacian(s.ua, r, i, j, L) - 1.0
+                k4 = nu * laplacian(s.ua, r, i, j) - 1.0
                 u0 = s.u[r, i, j]
                 h0 = s.h[r, i, j]
                 u1 = u0 + sixth * (s.acc_u[r, i, j] + k4)
