@@ -11,7 +11,8 @@
    must be exact on both.
 2. Timing: `tiheap bench` on CUDA at the given L (first shakes, compilation
    excluded), with the effective GB/s of the flight kernels against the
-   card's datasheet bandwidth (H100 SXM 3.35 TB/s).
+   card's datasheet bandwidth (H100 SXM 3.35 TB/s), and 50 batched replicas
+   at L = 128 against the same runs one after another.
 
 Prints a summary and writes everything to --out. Exit code 1 if the
 correctness check fails, 2 if CUDA is not available.
@@ -30,16 +31,16 @@ import numpy as np
 ENSEMBLE = r"""
 import json, sys
 import tiheap
+from tiheap.batch import Batch
 from tiheap.params import Params
-from tiheap.simulation import Simulation
 arch, L, K, seeds = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 a = tiheap.init(arch)
 out = {"arch": a.describe(), "V": [], "drift": []}
-for seed in range(seeds):
-    with Simulation(Params(L=L, gamma=10.0, shakes=K, seed=seed)) as sim:
-        recs = sim.run()
-    out["V"].append([r.V for r in recs])
-    out["drift"].append(max(abs(r.mass_drift) for r in recs))
+# All seeds as replicas of one batch: this also exercises the batched path.
+with Batch([Params(L=L, gamma=10.0, shakes=K, seed=seed) for seed in range(seeds)]) as b:
+    for recs in b.run():
+        out["V"].append([r.V for r in recs])
+        out["drift"].append(max(abs(r.mass_drift) for r in recs))
 print(json.dumps(out))
 """
 
@@ -82,7 +83,8 @@ def main() -> int:
           f"max |z| of mean ln V = {np.abs(z).max():.2f} -> {'OK' if ok else 'FAIL'}")
     b = subprocess.run([sys.executable, "-m", "tiheap", "bench", "--arch", "cuda", "--L",
                         *map(str, args.bench_L), "--shakes", str(args.bench_shakes),
-                        "--repeats", "1", "--reference-L", "0", "--json", "bench_gpu.json"],
+                        "--repeats", "1", "--reference-L", "0", "--replicas", "50",
+                        "--json", "bench_gpu.json"],
                        capture_output=True, text=True)
     print(b.stdout)
     if b.returncode == 0:

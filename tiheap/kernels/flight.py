@@ -94,60 +94,63 @@ def steps(s: ti.template(), nsteps: ti.template(), step0: ti.i32, dt: ti.f32, nu
     """Advance `nsteps` RK4 steps starting at step index `step0` (t = step0 dt).
 
     Replicas in which nothing flew at the start are skipped: their steps would
-    be exact no-ops."""
+    be exact no-ops. The stages compute every site of a busy replica and mask
+    the result (a select, not a branch: the flying pattern is random, so a
+    branch mispredicts); the accumulators of resting sites hold finite values
+    that nothing reads. Mass set aside by the bounces of one step is scattered
+    in the first pass of the next (nothing in between reads the density), and
+    once more after the last step.
+    """
     half = 0.5 * dt
     sixth = dt / 6.0
     for k in ti.static(range(nsteps)):
-        # Stage 1, and lift-off of resting sites pulled up by their neighbours.
+        # Stage 1, lift-off of resting sites pulled up by their neighbours,
+        # and the hops of the previous step's bounces.
         for r, i, j in s.u:
             if s.busy[r] != 0:
-                if s.flying[r, i, j] == 0:
-                    if nu * laplacian(s.u, r, i, j) - 1.0 > 0.0:
-                        s.flying[r, i, j] = ti.i8(1)
-                if s.flying[r, i, j] != 0:
-                    k1 = nu * laplacian(s.u, r, i, j) - 1.0
-                    s.acc_u[r, i, j] = k1
-                    s.acc_h[r, i, j] = s.u[r, i, j]
-                    s.ua[r, i, j] = s.u[r, i, j] + half * k1
-                else:
-                    s.ua[r, i, j] = 0.0
+                if ti.static(k > 0):
+                    hop.scatter_site(s, r, i, j, shake)
+                u0 = s.u[r, i, j]
+                k1 = nu * laplacian(s.u, r, i, j) - 1.0
+                fly = s.flying[r, i, j] != 0
+                if not fly and k1 > 0.0:
+                    s.flying[r, i, j] = ti.i8(1)
+                    fly = True
+                s.acc_u[r, i, j] = k1
+                s.acc_h[r, i, j] = u0
+                s.ua[r, i, j] = ti.select(fly, u0 + half * k1, 0.0)
         for r, i, j in s.u:
             if s.busy[r] != 0:
-                if s.flying[r, i, j] != 0:
-                    k2 = nu * laplacian(s.ua, r, i, j) - 1.0
-                    s.acc_u[r, i, j] += 2.0 * k2
-                    s.acc_h[r, i, j] += 2.0 * s.ua[r, i, j]
-                    s.ub[r, i, j] = s.u[r, i, j] + half * k2
-                else:
-                    s.ub[r, i, j] = 0.0
+                k2 = nu * laplacian(s.ua, r, i, j) - 1.0
+                s.acc_u[r, i, j] += 2.0 * k2
+                s.acc_h[r, i, j] += 2.0 * s.ua[r, i, j]
+                s.ub[r, i, j] = ti.select(s.flying[r, i, j] != 0, s.u[r, i, j] + half * k2, 0.0)
         for r, i, j in s.u:
             if s.busy[r] != 0:
-                if s.flying[r, i, j] != 0:
-                    k3 = nu * laplacian(s.ub, r, i, j) - 1.0
-                    s.acc_u[r, i, j] += 2.0 * k3
-                    s.acc_h[r, i, j] += 2.0 * s.ub[r, i, j]
-                    s.ua[r, i, j] = s.u[r, i, j] + dt * k3
-                else:
-                    s.ua[r, i, j] = 0.0
+                k3 = nu * laplacian(s.ub, r, i, j) - 1.0
+                s.acc_u[r, i, j] += 2.0 * k3
+                s.acc_h[r, i, j] += 2.0 * s.ub[r, i, j]
+                s.ua[r, i, j] = ti.select(s.flying[r, i, j] != 0, s.u[r, i, j] + dt * k3, 0.0)
         # Stage 4, the update, and landing. Only this site's own u, h, nq are
         # written here; neighbours read ua only.
         for r, i, j in s.u:
-            if s.busy[r] != 0 and s.flying[r, i, j] != 0:
+            if s.busy[r] != 0:
+                fly = s.flying[r, i, j] != 0
                 k4 = nu * laplacian(s.ua, r, i, j) - 1.0
                 u0 = s.u[r, i, j]
                 h0 = s.h[r, i, j]
                 u1 = u0 + sixth * (s.acc_u[r, i, j] + k4)
                 h1 = h0 + sixth * (s.acc_h[r, i, j] + s.ua[r, i, j])
-                if h1 < 0.0:
+                if fly and h1 < 0.0:
                     th = _land_fraction(h0, dt * u0, h1, dt * u1)
                     u_land = u0 + th * (u1 - u0)
                     t_event = (ti.cast(step0 + k, ti.f32) + th) * dt
                     hop.bounce(s, r, i, j, ti.abs(u_land), (1.0 - th) * dt, t_event,
                                step0 + k, xi, n0sq, n1sq)
                 else:
-                    s.u[r, i, j] = u1
-                    s.h[r, i, j] = h1
-        for r, i, j in s.nq:
-            if s.busy[r] != 0:
-                hop.scatter_site(s, r, i, j, shake)
+                    s.u[r, i, j] = ti.select(fly, u1, u0)
+                    s.h[r, i, j] = ti.select(fly, h1, h0)
+    for r, i, j in s.nq:
+        if s.busy[r] != 0:
+            hop.scatter_site(s, r, i, j, shake)
     _count_flying(s)
