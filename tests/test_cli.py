@@ -188,3 +188,23 @@ def test_gpu_falls_back_to_cpu_with_a_warning(tmp_path):
     assert "running on " + used in r.stdout
     if used == "cpu":
         assert "falling back to cpu" in r.stderr
+
+
+def test_bench_runs_and_checks_its_comparisons(tmp_path):
+    """The bench command on a tiny workload: every number is there, and both
+    comparisons (NumPy reference, batched replicas) find identical results."""
+    import json
+
+    out = tmp_path / "bench.json"
+    r = tiheap("bench", "--L", "8", "--shakes", "1", "--repeats", "1", "--threads", "1",
+               "--reference-L", "8", "--replicas", "3", "--replica-L", "8", "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "identical result: True" in r.stdout and "per parallel pass" in r.stdout
+    res = json.loads(out.read_text())
+    (row,) = res["L"]
+    assert row["L"] == 8 and row["shakes_per_s"] > 0 and row["bytes_per_site"] == 49
+    assert abs(sum(row["fraction"].values()) - 1) < 1e-9
+    assert res["reference"]["same_result"] and res["batch"]["same_result"]
+    assert res["batch"]["R"] == 3 and res["machine"]["pass_overhead_us"] > 0
+    bad = tiheap("bench", "--replicas", "-1")
+    assert bad.returncode == 2 and "--replicas >= 0" in bad.stderr

@@ -98,6 +98,9 @@ def test_spec_seeds_list_and_snapshot_schedules() -> None:
     ({"snapshots": {"every": 0}}, "snapshots.every"),
     ({"snapshots": {"at": [1, 99]}, "base": {"shakes": 10}}, "beyond"),
     ({"run": {"threads": 0}}, "run.threads"),
+    ({"run": {"batch": 0}}, "run.batch"),
+    ({"run": {"batch": "always"}}, "run.batch"),
+    ({"run": {"batch": True}}, "run.batch"),
     ({"base": 3}, "must be a table"),
 ])
 def test_spec_bad_input_is_one_line_user_error(data: dict, needle: str) -> None:

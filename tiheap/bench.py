@@ -53,6 +53,30 @@ def numpy_copy_bandwidth(nbytes: int = 256 << 20, repeats: int = 5) -> float:
     return 2 * src.nbytes / statistics.median(times) / 1e9
 
 
+def pass_overhead_us(passes: int = 40, launches: int = 50) -> float:
+    """Microseconds per parallel pass of a kernel doing almost nothing: 40
+    trivial passes over 1024 sites per launch. On a CPU this fixed cost per
+    pass (thread-pool dispatch) bounds small lattices: a flight step is 4-5
+    passes whatever L is."""
+    import taichi as ti
+
+    f = ti.field(ti.f32, (1, 32, 32))
+
+    @ti.kernel
+    def trivial():  # no annotations: this module postpones them, Taichi needs real ones
+        for _ in ti.static(range(passes)):
+            for r, i, j in f:
+                f[r, i, j] += 1.0
+
+    trivial()
+    ti.sync()
+    t = time.perf_counter()
+    for _ in range(launches):
+        trivial()
+    ti.sync()
+    return (time.perf_counter() - t) / (launches * passes) * 1e6
+
+
 def workload(L: int, shakes: int):
     from .params import Params
 
@@ -181,11 +205,13 @@ def run_bench(Ls: list[int], shakes: int, repeats: int, arch: str, threads: int 
 
     a = backend.init(arch, threads)
     bw = numpy_copy_bandwidth()
+    overhead = pass_overhead_us()
     result = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                           "python": platform.python_version(), "arch": a.describe(),
-                          "numpy_copy_GBps": bw},
+                          "numpy_copy_GBps": bw, "pass_overhead_us": overhead},
               "workload": "defaults with gamma = 10, seed 0, first K shakes", "L": []}
-    print(f"tiheap bench on {a.describe()}; NumPy copy bandwidth {bw:.1f} GB/s", file=out)
+    print(f"tiheap bench on {a.describe()}; NumPy copy bandwidth {bw:.1f} GB/s; "
+          f"{overhead:.0f} us per parallel pass (fixed cost)", file=out)
     print(f"workload: defaults, gamma = 10, seed 0, first {shakes} shakes; median of "
           f"{repeats}", file=out)
     hdr = (f"{'L':>6} {'shakes/s':>9} {'s/shake':>8} {'Msite-steps/s':>13} {'sweeps/s':>9} "
