@@ -318,7 +318,6 @@ def test_avalanche_sweeps_bitwise(case, pooled_state):
         # The replica is still unrelaxed exactly when the input of the second
         # sweep had a steep face.
         assert s.unrelaxed[None] == (1 if active_second else 0)
-        assert s.active[0] == (1 if active_second else 0)
         assert s.sweeps[0] == sweeps
         if not act2:
             break

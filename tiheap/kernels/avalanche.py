@@ -107,16 +107,13 @@ def _sweep(s: ti.template(), src: ti.template(), dst: ti.template(), sc: ti.f32,
     A replica whose input has no steep face copies it and is marked relaxed;
     later sweeps skip it (its src and dst buffers are then equal)."""
     L = ti.static(src.shape[1])
-    for r in s.seed:
-        s.active[r] = 0
+    # `active` is 0 here for every unrelaxed replica (reset, or the end of
+    # the previous sweep).
     for r, i, j in src:
         # Once a steep face is known the rest of the replica need not look.
         if s.relaxed[r] == 0 and s.active[r] == 0:
             if _steep(src, r, i, j, stop2) > 0:
                 s.active[r] = 1
-    for r in s.seed:
-        if s.relaxed[r] == 0 and s.active[r] != 0:
-            s.sweeps[r] += 1
     for r, i, j in src:
         if s.relaxed[r] == 0:
             if s.active[r] != 0:
@@ -129,12 +126,25 @@ def _sweep(s: ti.template(), src: ti.template(), dst: ti.template(), sc: ti.f32,
                 dst[r, i, j] = src[r, i, j] + gain
             else:
                 dst[r, i, j] = src[r, i, j]
-    s.unrelaxed[None] = 0
-    for r in s.seed:
-        if s.relaxed[r] == 0 and s.active[r] == 0:
-            s.relaxed[r] = 1
-        if s.relaxed[r] == 0:
-            s.unrelaxed[None] += 1
+    _tally(s)
+
+
+@ti.func
+def _tally(s: ti.template()):
+    """Count the sweep, mark replicas that just relaxed, and reset `active`.
+
+    One task: every top-level statement or loop of a kernel is a separate
+    pass with a fixed cost, and there are only R replicas to visit."""
+    for _ in range(1):
+        s.unrelaxed[None] = 0
+        for r in range(s.seed.shape[0]):
+            if s.relaxed[r] == 0:
+                if s.active[r] != 0:
+                    s.sweeps[r] += 1
+                    s.unrelaxed[None] += 1
+                else:
+                    s.relaxed[r] = 1
+            s.active[r] = 0
 
 
 @ti.kernel

@@ -55,14 +55,15 @@ def _count_flying(s: ti.template()):
             if s.flying[r, i, j] != 0:
                 c += 1
         s.row_flying[r, i] = c
-    s.flying_total[None] = 0
-    for r in s.seed:
-        c = 0
-        for i in range(L):
-            c += s.row_flying[r, i]
-        s.flying_count[r] = c
-        s.busy[r] = 1 if c > 0 else 0
-        s.flying_total[None] += c
+    for _ in range(1):  # one task (each top-level statement would be a pass)
+        s.flying_total[None] = 0
+        for r in range(s.seed.shape[0]):
+            c = 0
+            for i in range(L):
+                c += s.row_flying[r, i]
+            s.flying_count[r] = c
+            s.busy[r] = 1 if c > 0 else 0
+            s.flying_total[None] += c
 
 
 @ti.func

@@ -1,9 +1,10 @@
 """Run every point of a sweep on Dask distributed, resumably.
 
 The driver (this module) parses the spec, prepares the store, submits one
-task per run that is not complete yet, and follows them with one progress
-bar. Workers compute and write their own groups (see `task` and `store`), so
-the driver holds no results and can be killed at any time: running the same
+task per run that is not complete yet, or per batch of compatible small runs
+(see `grouping`), and follows them with one progress bar. Workers compute
+and write their own groups (see `task` and `store`), so the driver holds no
+results and can be killed at any time: running the same
 command again skips what is complete and redoes the rest.
 
 By default an embedded `LocalCluster` of single-threaded worker processes is
