@@ -12,15 +12,13 @@ convergence.
 from __future__ import annotations
 
 import time
-import weakref
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from . import backend
 from .errors import ParameterError
 from .params import QUANTA_PER_GRAIN, Params
-from .simulation import ShakeRecord, advance, observe_replicas
+from .simulation import PooledLattices, ShakeRecord, advance, observe_replicas
 
 #: What may differ between the replicas of one batch.
 REPLICA_FIELDS = ("seed", "gamma", "nbar", "delta")
@@ -46,7 +44,7 @@ def check_batchable(params: Sequence[Params]) -> None:
                 f"of one batch may differ only in {', '.join(REPLICA_FIELDS)}")
 
 
-class Batch:
+class Batch(PooledLattices):
     """R runs advanced together; `records[r]` are replica r's ShakeRecords.
 
     Starts Taichi on the CPU if nothing started it yet.
@@ -57,31 +55,14 @@ class Batch:
         check_batchable(params)
         self.params = params
         self.R = len(params)
-        self.arch = backend.current() or backend.init("cpu")
-        from . import state as _state
+        self._take_state(params)
         from .kernels import observe
 
-        p0 = params[0]
-        self.state = _state.acquire(p0.L, self.R)
-        self._finalizer = weakref.finalize(self, _state.release, self.state)
-        self.state.set_replicas([p.seed for p in params], [p.gamma for p in params],
-                                [p.nbar for p in params], [p.delta for p in params])
         observe.init_layer(self.state)
         self.k = 0
-        self.phase_seconds: dict[str, float] = {}
         first = observe_replicas(self.state, 0, None, None, 0.0)
         self.mass0 = np.array([round(r.mass * QUANTA_PER_GRAIN) for r in first], np.int64)
         self.records: list[list[ShakeRecord]] = [[r] for r in first]
-
-    def close(self) -> None:
-        """Release the lattice fields for reuse by a later Batch of the same shape."""
-        self._finalizer()
-
-    def __enter__(self) -> Batch:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     def density(self) -> np.ndarray:
         """Densities in grains, shape (R, L, L)."""
@@ -111,8 +92,3 @@ class Batch:
             if on_shake is not None:
                 on_shake(self, self.k)
         return self.records
-
-    def _lap(self, phase: str, since: float) -> float:
-        now = time.perf_counter()
-        self.phase_seconds[phase] = self.phase_seconds.get(phase, 0.0) + now - since
-        return now

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import time
 import weakref
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -218,7 +218,47 @@ def observe_replicas(state, k: int, mass0: np.ndarray | None, steps: np.ndarray 
     return records
 
 
-class Simulation:
+class PooledLattices:
+    """Base of Simulation and Batch: owns a State of R replicas drawn from the
+    pool (so kernels compile once per shape), hands it back on close, and
+    times the phases of the shake loop."""
+
+    def _take_state(self, params: Sequence[Params]) -> None:
+        self.arch = backend.current() or backend.init("cpu")
+        from . import state as _state  # imported here: needs Taichi initialised
+
+        self.state = _state.acquire(params[0].L, len(params))
+        # Hand the fields back for reuse when this object is closed or dropped.
+        self._finalizer = weakref.finalize(self, _state.release, self.state)
+        self.state.set_replicas([p.seed for p in params], [p.gamma for p in params],
+                                [p.nbar for p in params], [p.delta for p in params])
+        #: Seconds spent per phase (launch, flight, avalanche, observe) so far;
+        #: with `profile = True` the device is synchronised at phase boundaries.
+        self.phase_seconds: dict[str, float] = {}
+        self.profile = False
+
+    def close(self) -> None:
+        """Release the lattice fields for reuse by a later run of the same shape."""
+        self._finalizer()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _lap(self, phase: str, since: float) -> float:
+        """Add the time since `since` to `phase_seconds[phase]`; returns now."""
+        if self.profile:
+            import taichi as ti
+
+            ti.sync()  # GPU kernels are asynchronous: attribute time honestly
+        now = time.perf_counter()
+        self.phase_seconds[phase] = self.phase_seconds.get(phase, 0.0) + now - since
+        return now
+
+
+class Simulation(PooledLattices):
     """A run: parameters, lattice state, shake counter and attached callbacks.
 
     `Simulation(params)` starts Taichi on the CPU if nothing started it yet;
@@ -227,37 +267,17 @@ class Simulation:
 
     def __init__(self, params: Params, callbacks: Iterable[Callback] = ()) -> None:
         self.params = params
-        self.arch = backend.current() or backend.init("cpu")
-        from . import state as _state  # imported here: needs Taichi initialised
-
-        self.state = _state.acquire(params.L)
-        # Hand the fields back for reuse when this simulation is closed or dropped.
-        self._finalizer = weakref.finalize(self, _state.release, self.state)
+        self._take_state([params])
         self.callbacks: list[Callback] = list(callbacks)
         self.k = 0
         self.records: list[ShakeRecord] = []
         self.error: BaseException | None = None
-        #: Seconds spent per phase (launch, flight, avalanche, observe) so far;
-        #: with `profile = True` the device is synchronised at phase boundaries.
-        self.phase_seconds: dict[str, float] = {}
-        self.profile = False
-        self.state.set_replicas([params.seed], [params.gamma], [params.nbar], [params.delta])
         self._init_layer()
         self.mass0 = self._mass_quanta()
         self._good_k = 0
         self.records.append(observe_replicas(self.state, 0, None, None, 0.0)[0])
 
     # ---- public API ---------------------------------------------------
-    def close(self) -> None:
-        """Release the lattice fields for reuse by a later Simulation."""
-        self._finalizer()
-
-    def __enter__(self) -> Simulation:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
     def add_callback(self, cb: Callback) -> None:
         self.callbacks.append(cb)
 
@@ -346,16 +366,6 @@ class Simulation:
         self._lap("observe", t_aval)
         self.records.append(rec)
         return rec
-
-    def _lap(self, phase: str, since: float) -> float:
-        """Add the time since `since` to `phase_seconds[phase]`; returns now."""
-        if self.profile:
-            import taichi as ti
-
-            ti.sync()  # GPU kernels are asynchronous: attribute time honestly
-        now = time.perf_counter()
-        self.phase_seconds[phase] = self.phase_seconds.get(phase, 0.0) + now - since
-        return now
 
     # ---- internals ----------------------------------------------------
     def _init_layer(self) -> None:
