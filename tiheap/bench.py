@@ -53,8 +53,8 @@ def numpy_copy_bandwidth(nbytes: int = 256 << 20, repeats: int = 5) -> float:
     return 2 * src.nbytes / statistics.median(times) / 1e9
 
 
-def pass_overhead_us(passes: int = 40, launches: int = 50) -> float:
-    """Microseconds per parallel pass of a kernel doing almost nothing: 40
+def pass_overhead_us(passes: int = 30, launches: int = 50) -> float:
+    """Microseconds per parallel pass of a kernel doing almost nothing: 30
     trivial passes over 1024 sites per launch. On a CPU this fixed cost per
     pass (thread-pool dispatch) bounds small lattices: a flight step is 4-5
     passes whatever L is."""
