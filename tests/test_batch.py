@@ -1,5 +1,7 @@
 """Batched replicas: R runs in one State give, bit for bit, what each gives alone."""
 
+import pickle
+
 import numpy as np
 import pytest
 from conftest import record_dicts, small_params
@@ -75,3 +77,6 @@ def test_batch_guard_names_the_replica():
         with pytest.raises(SimulationGuardError, match="replica 1: flight still going") as e:
             batch.run(1)
     assert e.value.replica == 1
+    # The replica index survives the trip between processes (sweep workers).
+    again = pickle.loads(pickle.dumps(e.value))
+    assert again.replica == 1 and str(again) == str(e.value)
