@@ -208,3 +208,27 @@ def test_bench_runs_and_checks_its_comparisons(tmp_path):
     assert res["batch"]["R"] == 3 and res["machine"]["pass_overhead_us"] > 0
     bad = tiheap("bench", "--replicas", "-1")
     assert bad.returncode == 2 and "--replicas >= 0" in bad.stderr
+
+
+def test_config_that_is_a_device_or_huge_is_refused(tmp_path):
+    r = tiheap("--config", "/dev/zero", timeout=60)
+    assert r.returncode == 2 and "larger than" in r.stderr and "\n" not in r.stderr.strip()
+    big = tmp_path / "big.toml"
+    big.write_text("# x\n" * 300_000)
+    r = tiheap("--config", str(big), timeout=60)
+    assert r.returncode == 2 and "larger than" in r.stderr
+
+
+def test_guard_trip_exits_3_and_keeps_the_last_good_state(tmp_path):
+    """A flight that outlasts max_flight_time stops the run with exit code 3,
+    one line saying why, and the last good state saved as a checkpoint."""
+    out = tmp_path / "out"
+    r = tiheap("--L", "8", "--shakes", "3", "--gamma", "40", "--max-flight-time", "1",
+               "--movie", "none", "--quiet", "--out", str(out))
+    assert r.returncode == 3, r.stderr
+    msg = r.stderr.strip().splitlines()[-1]
+    assert "max_flight_time" in msg and "last good state (after shake 0)" in msg
+    saved = list((out / "checkpoints").glob("*"))
+    assert saved, "the last good state was not saved"
+    rows = (out / "series.csv").read_text().splitlines()
+    assert rows[1].startswith("0,")  # the initial layer's record was written

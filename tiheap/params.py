@@ -263,18 +263,27 @@ def load_config(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
     return split_config(data, source=str(path))
 
 
+#: Largest TOML file read (config or sweep file).
+MAX_TOML_BYTES = 1 << 20
+
+
 def read_toml(path: str | Path, what: str = "file") -> dict[str, Any]:
     """Parse a TOML file; every way it can fail is a one-line ParameterError
     that names `what` it is (e.g. "config file", "sweep file")."""
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        with open(path, "rb") as f:
+            # A config is a few kB; never read a device or a huge file to its end.
+            raw = f.read(MAX_TOML_BYTES + 1)
     except FileNotFoundError:
         raise ParameterError(f"{what} {path} does not exist") from None
     except IsADirectoryError:
         raise ParameterError(f"{what} {path} is a directory") from None
     except OSError as e:
         raise ParameterError(f"cannot read {what} {path}: {e.strerror}") from None
+    if len(raw) > MAX_TOML_BYTES:
+        raise ParameterError(f"{what} {path} is larger than {MAX_TOML_BYTES // 1024} KiB; "
+                             f"is it really a TOML file?")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:

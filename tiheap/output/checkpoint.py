@@ -91,6 +91,7 @@ def write_last_good(directory: Path, sim: Simulation, arch: str) -> Path:
     from .. import __version__
 
     k, nq = sim.last_good_state()
+    directory.mkdir(parents=True, exist_ok=True)  # also when checkpoints were not asked for
     return _write_arrays(directory, k, nq, sim.params, __version__, arch)
 
 
