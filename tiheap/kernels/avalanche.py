@@ -35,45 +35,40 @@ def _nf(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32) -> ti.f32:
 
 
 @ti.func
-def slope2_x(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32) -> ti.f32:
-    """|grad n|^2 at the face between (i, j) and (i+1, j) of replica r."""
+def _shift(i: ti.i32, d: ti.template(), L: ti.template()) -> ti.i32:
+    """i + d on the torus; no wrap at all when d is 0 (known at compile time)."""
+    out = i
+    if ti.static(d != 0):
+        out = periodic(i + d, L)
+    return out
+
+
+@ti.func
+def slope2(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, axis: ti.template()) -> ti.f32:
+    """|grad n|^2 at the face between site a = (i, j) and its neighbour b one
+    step along `axis` (0: i, 1: j) of replica r: the difference across the
+    face, and the mean of the central differences along the face at a and b."""
     L = ti.static(f.shape[1])
-    i1 = periodic(i + 1, L)
-    jp = periodic(j + 1, L)
-    jm = periodic(j - 1, L)
-    g = _nf(f, r, i1, j) - _nf(f, r, i, j)
-    gt = ((_nf(f, r, i, jp) - _nf(f, r, i, jm)) + (_nf(f, r, i1, jp) - _nf(f, r, i1, jm))) * 0.25
+    di, dj = ti.static(1 - axis, axis)  # across the face
+    ti_, tj = ti.static(axis, 1 - axis)  # along it
+    bi = _shift(i, di, L)
+    bj = _shift(j, dj, L)
+    g = _nf(f, r, bi, bj) - _nf(f, r, i, j)
+    gt = ((_nf(f, r, _shift(i, ti_, L), _shift(j, tj, L))
+           - _nf(f, r, _shift(i, -ti_, L), _shift(j, -tj, L)))
+          + (_nf(f, r, _shift(bi, ti_, L), _shift(bj, tj, L))
+             - _nf(f, r, _shift(bi, -ti_, L), _shift(bj, -tj, L)))) * 0.25
     return g * g + gt * gt
 
 
 @ti.func
-def slope2_y(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32) -> ti.f32:
-    """|grad n|^2 at the face between (i, j) and (i, j+1) of replica r."""
+def face(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, axis: ti.template(), sc: ti.f32,
+         sc2: ti.f32, beta: ti.f32, edt: ti.f32) -> ti.i32:
+    """Quanta moved across the face between (i, j) and its neighbour along
+    `axis`, from the neighbour to (i, j) (negative: the other way)."""
     L = ti.static(f.shape[1])
-    j1 = periodic(j + 1, L)
-    ip = periodic(i + 1, L)
-    im = periodic(i - 1, L)
-    g = _nf(f, r, i, j1) - _nf(f, r, i, j)
-    gt = ((_nf(f, r, ip, j) - _nf(f, r, im, j)) + (_nf(f, r, ip, j1) - _nf(f, r, im, j1))) * 0.25
-    return g * g + gt * gt
-
-
-@ti.func
-def face_x(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, sc: ti.f32, sc2: ti.f32,
-           beta: ti.f32, edt: ti.f32) -> ti.i32:
-    """Quanta moved from (i+1, j) to (i, j) across their face (negative: the other way)."""
-    L = ti.static(f.shape[1])
-    i1 = periodic(i + 1, L)
-    return _face_quanta(f[r, i1, j] - f[r, i, j], slope2_x(f, r, i, j), sc, sc2, beta, edt)
-
-
-@ti.func
-def face_y(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, sc: ti.f32, sc2: ti.f32,
-           beta: ti.f32, edt: ti.f32) -> ti.i32:
-    """Quanta moved from (i, j+1) to (i, j) across their face (negative: the other way)."""
-    L = ti.static(f.shape[1])
-    j1 = periodic(j + 1, L)
-    return _face_quanta(f[r, i, j1] - f[r, i, j], slope2_y(f, r, i, j), sc, sc2, beta, edt)
+    dq = f[r, _shift(i, 1 - axis, L), _shift(j, axis, L)] - f[r, i, j]
+    return _face_quanta(dq, slope2(f, r, i, j, axis), sc, sc2, beta, edt)
 
 
 @ti.func
@@ -92,10 +87,9 @@ def _face_quanta(dq: ti.i32, s2: ti.f32, sc: ti.f32, sc2: ti.f32, beta: ti.f32,
 def _steep(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, stop2: ti.f32) -> ti.i32:
     """Number of faces of site (i, j) (its +x and +y faces) steeper than the stop slope."""
     c = 0
-    if slope2_x(f, r, i, j) > stop2:
-        c += 1
-    if slope2_y(f, r, i, j) > stop2:
-        c += 1
+    for axis in ti.static(range(2)):
+        if slope2(f, r, i, j, axis) > stop2:
+            c += 1
     return c
 
 
@@ -119,10 +113,10 @@ def _sweep(s: ti.template(), src: ti.template(), dst: ti.template(), sc: ti.f32,
             if s.active[r] != 0:
                 im = periodic(i - 1, L)
                 jm = periodic(j - 1, L)
-                gain = (face_x(src, r, i, j, sc, sc2, beta, edt)
-                        - face_x(src, r, im, j, sc, sc2, beta, edt)
-                        + face_y(src, r, i, j, sc, sc2, beta, edt)
-                        - face_y(src, r, i, jm, sc, sc2, beta, edt))
+                gain = (face(src, r, i, j, 0, sc, sc2, beta, edt)
+                        - face(src, r, im, j, 0, sc, sc2, beta, edt)
+                        + face(src, r, i, j, 1, sc, sc2, beta, edt)
+                        - face(src, r, i, jm, 1, sc, sc2, beta, edt))
                 dst[r, i, j] = src[r, i, j] + gain
             else:
                 dst[r, i, j] = src[r, i, j]

@@ -89,6 +89,17 @@ def _land_fraction(h0: ti.f32, m0: ti.f32, h1: ti.f32, m1: ti.f32) -> ti.f32:
     return hi
 
 
+@ti.func
+def _middle_stage(s: ti.template(), src: ti.template(), dst: ti.template(), r: ti.i32,
+                  i: ti.i32, j: ti.i32, nu: ti.f32, c: ti.f32):
+    """RK4 stage 2 or 3 at one site: k = nu Lap(src) - 1 joins the accumulators
+    with weight 2, and the next stage velocity is u + c k (0 on the plate)."""
+    k = nu * laplacian(src, r, i, j) - 1.0
+    s.acc_u[r, i, j] += 2.0 * k
+    s.acc_h[r, i, j] += 2.0 * src[r, i, j]
+    dst[r, i, j] = ti.select(s.flying[r, i, j] != 0, s.u[r, i, j] + c * k, 0.0)
+
+
 @ti.kernel
 def steps(s: ti.template(), nsteps: ti.template(), step0: ti.i32, dt: ti.f32, nu: ti.f32,
           shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
@@ -122,16 +133,10 @@ def steps(s: ti.template(), nsteps: ti.template(), step0: ti.i32, dt: ti.f32, nu
                 s.ua[r, i, j] = ti.select(fly, u0 + half * k1, 0.0)
         for r, i, j in s.u:
             if s.busy[r] != 0:
-                k2 = nu * laplacian(s.ua, r, i, j) - 1.0
-                s.acc_u[r, i, j] += 2.0 * k2
-                s.acc_h[r, i, j] += 2.0 * s.ua[r, i, j]
-                s.ub[r, i, j] = ti.select(s.flying[r, i, j] != 0, s.u[r, i, j] + half * k2, 0.0)
+                _middle_stage(s, s.ua, s.ub, r, i, j, nu, half)  # stage 2
         for r, i, j in s.u:
             if s.busy[r] != 0:
-                k3 = nu * laplacian(s.ub, r, i, j) - 1.0
-                s.acc_u[r, i, j] += 2.0 * k3
-                s.acc_h[r, i, j] += 2.0 * s.ub[r, i, j]
-                s.ua[r, i, j] = ti.select(s.flying[r, i, j] != 0, s.u[r, i, j] + dt * k3, 0.0)
+                _middle_stage(s, s.ub, s.ua, r, i, j, nu, dt)  # stage 3
         # Stage 4, the update, and landing. Only this site's own u, h, nq are
         # written here; neighbours read ua only.
         for r, i, j in s.u:
