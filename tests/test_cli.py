@@ -210,15 +210,6 @@ def test_bench_runs_and_checks_its_comparisons(tmp_path):
     assert bad.returncode == 2 and "--replicas >= 0" in bad.stderr
 
 
-def test_config_that_is_a_device_or_huge_is_refused(tmp_path):
-    r = tiheap("--config", "/dev/zero", timeout=60)
-    assert r.returncode == 2 and "larger than" in r.stderr and "\n" not in r.stderr.strip()
-    big = tmp_path / "big.toml"
-    big.write_text("# x\n" * 300_000)
-    r = tiheap("--config", str(big), timeout=60)
-    assert r.returncode == 2 and "larger than" in r.stderr
-
-
 def test_guard_trip_exits_3_and_keeps_the_last_good_state(tmp_path):
     """A flight that outlasts max_flight_time stops the run with exit code 3,
     one line saying why, and the last good state saved as a checkpoint."""

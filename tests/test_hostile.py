@@ -591,6 +591,8 @@ CLI_BAD = [
     ("config-through-file", ["--config", "@plain/c.toml"], "Not a directory"),
     ("config-movie-int", ["--config", "@movie.toml"], "movie must be gif, mp4 or none"),
     ("config-threads-str", ["--config", "@threads.toml"], "threads must be a positive"),
+    ("config-dev-zero", ["--config", "/dev/zero"], "larger than"),  # endless: read is capped
+    ("config-huge", ["--config", "@huge.toml"], "larger than"),
     ("out-under-proc", ["--out", "/proc/self/hostile/run"], "is not writable"),
     ("out-under-dev-null", ["--out", "/dev/null/run"], "is not writable"),
     ("resume-bad-params", ["resume", "@badrun"], "not valid TOML"),
@@ -608,6 +610,7 @@ CLI_FILES = {
     "deep.toml": DEEP, "nlkey.toml": b"[run]\n\"bo\\ngus\" = 1\n",
     "outint.toml": b"L = 8\n[run]\nout = 5\n", "plain": b"L = 8\n",
     "badrun/params.toml": b"L = [\n", "okrun/params.toml": b"L = 8\nshakes = 2\n",
+    "huge.toml": b"# x\n" * 300_000,
 }
 CLI_BASE = ["--L", "8", "--shakes", "1", "--quiet"]
 # Mid-run write failures: RLIMIT_FSIZE (EFBIG) at two sizes, and a full tmpfs.
