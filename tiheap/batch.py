@@ -17,27 +17,30 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from .errors import ParameterError
-from .params import QUANTA_PER_GRAIN, Params
-from .simulation import PooledLattices, ShakeRecord, advance, observe_replicas
+from .params import Params
+from .simulation import PooledLattices, ShakeRecord, advance, mass_quanta, observe_replicas
 
 #: What may differ between the replicas of one batch.
 REPLICA_FIELDS = ("seed", "gamma", "nbar", "delta")
 
 
+def _shared(p: Params) -> dict:
+    """The parameters every replica of a batch must have in common."""
+    return {k: v for k, v in p.to_dict().items() if k not in REPLICA_FIELDS}
+
+
 def batch_key(p: Params) -> tuple:
     """Runs with equal keys can share a batch: everything but REPLICA_FIELDS."""
-    d = p.to_dict()
-    return tuple(sorted((k, v) for k, v in d.items() if k not in REPLICA_FIELDS))
+    return tuple(sorted(_shared(p).items()))
 
 
 def check_batchable(params: Sequence[Params]) -> None:
     """Raise ParameterError unless the runs differ only in REPLICA_FIELDS."""
     if not params:
         raise ParameterError("a batch needs at least one run")
-    first = params[0].to_dict()
+    first = _shared(params[0])
     for n, p in enumerate(params[1:], start=1):
-        diff = sorted(k for k, v in p.to_dict().items()
-                      if k not in REPLICA_FIELDS and v != first[k])
+        diff = sorted(k for k, v in _shared(p).items() if v != first[k])
         if diff:
             raise ParameterError(
                 f"run {n} of the batch differs from run 0 in {', '.join(diff)}; the runs "
@@ -60,9 +63,9 @@ class Batch(PooledLattices):
 
         observe.init_layer(self.state)
         self.k = 0
-        first = observe_replicas(self.state, 0, None, None, 0.0)
-        self.mass0 = np.array([round(r.mass * QUANTA_PER_GRAIN) for r in first], np.int64)
-        self.records: list[list[ShakeRecord]] = [[r] for r in first]
+        self.mass0 = mass_quanta(self.state)
+        self.records: list[list[ShakeRecord]] = [
+            [r] for r in observe_replicas(self.state, 0, None, None, 0.0)]
 
     def density(self) -> np.ndarray:
         """Densities in grains, shape (R, L, L)."""

@@ -158,17 +158,23 @@ def advance(state, p: Params, k: int, lap=None) -> np.ndarray:
     return steps_taken
 
 
+def mass_quanta(state) -> np.ndarray:
+    """Total mass of each replica in quanta (int64, exact)."""
+    from .kernels import observe
+
+    observe.row_sums(state)
+    return state.row_mass.to_numpy().sum(axis=1).astype(np.int64)
+
+
 def observe_replicas(state, k: int, mass0: np.ndarray | None, steps: np.ndarray | None,
                      wall: float) -> list[ShakeRecord]:
     """The record of shake k of every replica, after checking its guards.
 
     `mass0` is each replica's initial mass in quanta (None at k = 0). A guard
     that trips raises SimulationGuardError naming the (first) replica."""
-    from .kernels import observe
 
     s = state
-    observe.row_sums(s)
-    mass_q = s.row_mass.to_numpy().sum(axis=1).astype(np.int64)
+    mass_q = mass_quanta(s)
     n2 = s.row_n2.to_numpy().sum(axis=1)
     bad = s.row_bad.to_numpy().astype(np.int64).sum(axis=1)
     nmax_q = s.row_nmax.to_numpy().max(axis=1)
@@ -273,7 +279,7 @@ class Simulation(PooledLattices):
         self.records: list[ShakeRecord] = []
         self.error: BaseException | None = None
         self._init_layer()
-        self.mass0 = self._mass_quanta()
+        self.mass0 = int(mass_quanta(self.state)[0])
         self._good_k = 0
         self.records.append(observe_replicas(self.state, 0, None, None, 0.0)[0])
 
@@ -310,7 +316,7 @@ class Simulation(PooledLattices):
         observe.init_rest(self.state)
         self.k = k
         self.records = list(records)
-        self.mass0 = self._mass_quanta()
+        self.mass0 = int(mass_quanta(self.state)[0])
         observe.save_previous(self.state)
         self._good_k = k
         if self.mass0 != round(records[0].mass * QUANTA_PER_GRAIN):
@@ -374,8 +380,3 @@ class Simulation(PooledLattices):
         observe.init_layer(self.state)
         observe.save_previous(self.state)
 
-    def _mass_quanta(self) -> int:
-        from .kernels import observe
-
-        observe.row_sums(self.state)
-        return int(self.state.row_mass.to_numpy().sum())

@@ -36,9 +36,13 @@ class _Snapshots:
         return k in self.ks
 
     def __call__(self, sim: Any, record: Any) -> None:
-        if record.k in self.ks and record.k not in self.k:
-            self.k.append(record.k)
-            self.frames.append(sim.density().astype(np.float32))
+        self.take(record.k, sim.density())
+
+    def take(self, k: int, density: np.ndarray) -> None:
+        """Keep `density` (one lattice, or R of them) if k is a snapshot shake."""
+        if k in self.ks and k not in self.k:
+            self.k.append(k)
+            self.frames.append(density.astype(np.float32))
 
     def finish(self, sim: Any) -> None:
         pass
@@ -76,11 +80,10 @@ def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
     t0 = time.perf_counter()
     from .. import backend
     from ..params import Params
-    from . import store
 
-    if store.run_status(store_path, run_id) == store.COMPLETE:
-        return {"run_id": run_id, "status": "exists", "wall_s": 0.0}
-    store.delete_partial(store_path, run_id)
+    done = _complete_or_cleared(store_path, run_id)
+    if done is not None:
+        return done
     params = Params.from_dict(dict(params_dict))
     running = backend.init(arch, threads)
     from ..simulation import Simulation
@@ -90,6 +93,17 @@ def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
         records = sim.run()
     return _write(store_path, run_id, params, coords, records, snaps.k, snaps.frames,
                   running, t0, batch=1)
+
+
+def _complete_or_cleared(store_path: str, run_id: str) -> dict[str, Any] | None:
+    """The summary of a run already complete in the store; otherwise None,
+    after deleting any partial group it left (tasks are idempotent)."""
+    from . import store
+
+    if store.run_status(store_path, run_id) == store.COMPLETE:
+        return {"run_id": run_id, "status": "exists", "wall_s": 0.0}
+    store.delete_partial(store_path, run_id)
+    return None
 
 
 def run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[int],
@@ -126,37 +140,27 @@ def _run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[in
     t0 = time.perf_counter()
     from .. import backend
     from ..params import Params
-    from . import store
 
     outcomes: dict[str, dict[str, Any]] = {}
     todo = []
     for run in runs:
-        if store.run_status(store_path, run["run_id"]) == store.COMPLETE:
-            outcomes[run["run_id"]] = {"run_id": run["run_id"], "status": "exists",
-                                       "wall_s": 0.0}
+        done = _complete_or_cleared(store_path, run["run_id"])
+        if done is not None:
+            outcomes[run["run_id"]] = done
         else:
-            store.delete_partial(store_path, run["run_id"])
             todo.append(run)
     if todo:
         params = [Params.from_dict(dict(run["params"])) for run in todo]
         running = backend.init(arch, threads)
         from ..batch import Batch
 
-        ks = set(int(k) for k in snapshot_ks)
-        snap_k: list[int] = []
-        frames: list[np.ndarray] = []  # (R, L, L) per snapshot shake
-
-        def keep(batch: Batch, k: int) -> None:
-            if k in ks:
-                snap_k.append(k)
-                frames.append(batch.density().astype(np.float32))
-
+        snaps = _Snapshots(snapshot_ks)  # frames of all replicas, (R, L, L) each
         with Batch(params) as batch:
-            records = batch.run(on_shake=keep)
+            records = batch.run(on_shake=lambda b, k: snaps.take(k, b.density()))
         for r, run in enumerate(todo):
             outcomes[run["run_id"]] = _write(
-                store_path, run["run_id"], params[r], run.get("coords"), records[r], snap_k,
-                [f[r] for f in frames], running, t0, batch=len(todo))
+                store_path, run["run_id"], params[r], run.get("coords"), records[r], snaps.k,
+                [f[r] for f in snaps.frames], running, t0, batch=len(todo))
     return [outcomes[run["run_id"]] for run in runs]
 
 
