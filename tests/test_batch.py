@@ -80,3 +80,11 @@ def test_batch_guard_names_the_replica():
     # The replica index survives the trip between processes (sweep workers).
     again = pickle.loads(pickle.dumps(e.value))
     assert again.replica == 1 and str(again) == str(e.value)
+
+
+def test_grouping_memory_estimate_matches_the_fields(pooled_state):
+    """The sweep driver caps a batch's memory without Taichi, from a constant:
+    it must be what the State's fields really take per site."""
+    from tiheap.sweep.grouping import BYTES_PER_SITE
+
+    assert pooled_state(8).bytes_per_site() == BYTES_PER_SITE

@@ -216,7 +216,9 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
                 bar.update(1)
                 bar.set_postfix(failed=len(result.failed))
 
-        tasks = group_runs(todo, spec.batch, _slots(client))
+        # Tasks run one at a time per worker process (see task), whatever its
+        # thread count: the worker count is what "auto" fills.
+        tasks = group_runs(todo, spec.batch, max(1, len(_workers(client) or {})))
         pending = as_completed([submit(g, 1) for g in tasks])
         try:
             for fut in pending:
@@ -246,13 +248,12 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
             bar.close()
 
 
-def _slots(client: Any) -> int:
-    """Tasks the cluster runs at once (its worker threads); 1 if unknown."""
+def _workers(client: Any) -> dict | None:
+    """The scheduler's view of its workers, or None if it cannot be read."""
     try:
-        info = client.scheduler_info()["workers"]
-        return max(1, sum(int(w.get("nthreads", 1)) for w in info.values()))
+        return client.scheduler_info()["workers"]
     except Exception:
-        return 1
+        return None
 
 
 def _describe(fut: Any) -> tuple[str, str]:
@@ -315,9 +316,8 @@ def _client(stack: contextlib.ExitStack, scheduler: Any, workers: int | None,
 def _warn_threads(client: Any, note: Any) -> None:
     """Taichi is not thread-safe: tasks are serialised per process (see task),
     so workers with several threads waste them. Say so once."""
-    try:
-        info = client.scheduler_info()["workers"]
-    except Exception:
+    info = _workers(client)
+    if info is None:
         return
     if not info:
         note("tiheap sweep: no workers connected yet; tasks wait for them")
