@@ -108,10 +108,11 @@ def relax(state, params: Params, pairs_per_check: int = SWEEP_PAIRS_PER_CHECK,
         if sweeps >= p.max_sweeps:
             # A replica still unrelaxed has changed in every sweep so far.
             where = f"shake {shake}: " if shake is not None else ""
+            unrelaxed = state.relaxed.to_numpy() == 0
             raise SimulationGuardError(
-                f"{where}{_which(state, state.relaxed.to_numpy() == 0)}avalanche not "
-                f"converged after {sweeps} sweeps (max_sweeps); steepest slopes remain "
-                f"above the cutoff", replica=_first(state.relaxed.to_numpy() == 0))
+                f"{where}{_which(state, unrelaxed)}avalanche not converged after {sweeps} "
+                f"sweeps (max_sweeps); steepest slopes remain above the cutoff",
+                replica=_first(unrelaxed))
 
 
 def _which(state, mask: np.ndarray) -> str:

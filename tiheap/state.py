@@ -86,10 +86,6 @@ class State:
             f.from_numpy(a)
 
     # ---- NumPy views ------------------------------------------------------
-    def nq_numpy(self, field: ti.Field | None = None) -> np.ndarray:
-        """Density quanta (R, L, L) of `field` (default nq)."""
-        return (self.nq if field is None else field).to_numpy()
-
     def n_numpy(self) -> np.ndarray:
         """Density in grains, (R, L, L) (float64: exact for every quantum)."""
         return self.nq.to_numpy().astype(np.float64) / QUANTA_PER_GRAIN
