@@ -7,11 +7,13 @@ Layout (a plain zarr v3 hierarchy; any zarr reader can open it)::
                             (base, axes, snapshots, run), axes, base_params, runs
       <run_id>/zarr.json    group attrs: params, coords, run_id, tiheap_version,
                             git_revision, arch, threads, wall_s, shake_wall_s,
-                            created, host, series_columns, complete
+                            created, host, series_columns, complete, manifest
       <run_id>/<column>     one 1-d array of length K+1 per series column (k, V, ...)
       <run_id>/snapshots    (n_snap, L, L) float32, density in grains
       <run_id>/snapshot_k   (n_snap,) int64, the shake of each snapshot
     .sweep.zarr.staging/    next to the store: groups being written
+    .sweep.zarr.lock        next to the store: the driver writing it (see `lock`)
+    sweep.zarr.damaged/     next to the store: damaged groups set aside, never deleted
 
 Why it is written this way:
 
@@ -19,12 +21,15 @@ Why it is written this way:
   one task that computed it, never by two writers (concurrent writers to one
   zarr array silently lose data; one group per writer was safe).
 - A task writes its group in a private staging directory next to the store
-  (same filesystem), checks it, sets ``complete = True`` last, and only then
-  renames it into the store. A rename is atomic, so the store never shows a
-  half-written run, even to a reader while the sweep runs, and a task that
-  was killed leaves only staging debris. Should a group without
-  ``complete = True`` still appear (an older tool, a copy cut short), it is
-  treated as missing and redone.
+  (same filesystem), reads every array back, writes the manifest (see
+  `integrity`) together with ``complete = True`` last, syncs the files to
+  disk, and only then renames the group into the store. A rename is atomic,
+  so the store never shows a half-written run, even to a reader while the
+  sweep runs, and a task that was killed leaves only staging debris.
+- "Complete" means the manifest is there and matches (`check_run`). A group
+  that does not (damaged afterwards by a disk, a copy, a hand; or left by an
+  older tool) is set aside into the ``.damaged`` folder and redone; nothing
+  is deleted.
 - Series are buffered by the task and written once (appending every shake
   costs ~6 ms per append).
 
@@ -49,6 +54,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import UserError
+from . import integrity
 
 #: Name of the root attribute holding the sweep description.
 SPEC_ATTR = "tiheap_sweep"
@@ -56,7 +62,8 @@ SPEC_ATTR = "tiheap_sweep"
 FORMAT = 1
 
 COMPLETE = "complete"
-PARTIAL = "partial"
+PARTIAL = "partial"  # a group that was never marked complete
+DAMAGED = "damaged"  # marked complete, but its manifest is missing or does not match
 MISSING = "missing"
 
 
@@ -66,22 +73,22 @@ def staging_dir(store: str | Path) -> Path:
     return store.parent / f".{store.name}.staging"
 
 
-def _read_json(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
+def damaged_dir(store: str | Path) -> Path:
+    """Where damaged groups of `store` are set aside (same parent, never deleted)."""
+    store = Path(store).absolute()
+    return store.parent / f"{store.name}.damaged"
+
 
 
 def is_sweep_store(path: str | Path) -> bool:
-    meta = _read_json(Path(path) / "zarr.json")
+    meta = integrity.read_json(Path(path) / "zarr.json")
     return bool(meta) and SPEC_ATTR in meta.get("attributes", {})
 
 
 def read_sweep_attrs(path: str | Path) -> dict[str, Any]:
     """The root `tiheap_sweep` attribute of a store; UserError if it is not one."""
     path = Path(path)
-    meta = _read_json(path / "zarr.json")
+    meta = integrity.read_json(path / "zarr.json")
     if meta is None:
         raise UserError(f"{path} is not a zarr store (no readable zarr.json)")
     attrs = meta.get("attributes", {}).get(SPEC_ATTR)
@@ -154,15 +161,47 @@ def _jsonable(obj: Any) -> Any:
 # ---- run groups -------------------------------------------------------------
 
 
-def run_status(store: str | Path, run_id: str) -> str:
-    """COMPLETE, PARTIAL (a group without complete = True) or MISSING."""
+def check_run(store: str | Path, run_id: str, full: bool = False) -> tuple[str, str]:
+    """(status, what is wrong) of a run's group: COMPLETE, PARTIAL, DAMAGED or MISSING.
+
+    The cheap check (`full` False) compares the group with its manifest by
+    array shapes and chunk file sizes; `full` also decodes every array and
+    compares its checksum. The reason is one line, "" when complete or missing.
+    """
     group = Path(store) / run_id
-    if not group.exists():
-        return MISSING
-    meta = _read_json(group / "zarr.json")
-    if meta and meta.get("attributes", {}).get("complete") is True:
-        return COMPLETE
-    return PARTIAL
+    if not os.path.lexists(group):
+        return MISSING, ""
+    try:
+        problems = integrity.check_group(group, full=full)
+    except OSError as e:  # unreadable files, or the group moved away while we looked
+        if not os.path.lexists(group):
+            return MISSING, ""
+        problems = [f"cannot read: {integrity.one_line(e)}"]
+    if not problems:
+        return COMPLETE, ""
+    if problems == [integrity.NO_MARK]:
+        return PARTIAL, problems[0]
+    return DAMAGED, integrity.summary(problems)
+
+
+def run_status(store: str | Path, run_id: str, full: bool = False) -> str:
+    """COMPLETE, PARTIAL, DAMAGED or MISSING (see `check_run`)."""
+    return check_run(store, run_id, full)[0]
+
+
+def check_runs(store: str | Path, run_ids: Iterable[str],
+               full: bool = False) -> dict[str, tuple[str, str]]:
+    """`check_run` of every run: (status, reason) by run id.
+
+    A few threads overlap the file reads (and, with `full`, the decoding and
+    hashing, which release the GIL).
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    run_ids = list(run_ids)
+    with ThreadPoolExecutor(max_workers=8) as pool:
+        out = pool.map(lambda r: check_run(store, r, full), run_ids)
+        return dict(zip(run_ids, out, strict=True))
 
 
 def statuses(store: str | Path, run_ids: Iterable[str]) -> dict[str, str]:
@@ -173,16 +212,33 @@ def complete_runs(store: str | Path, run_ids: Iterable[str] | None = None) -> se
     """Ids of the complete runs in `store` (of `run_ids`, or of every group)."""
     store = Path(store)
     if run_ids is None:
-        run_ids = [p.name for p in store.iterdir() if p.is_dir()] if store.is_dir() else []
+        run_ids = group_names(store)
     return {r for r in run_ids if run_status(store, r) == COMPLETE}
 
 
-def delete_partial(store: str | Path, run_id: str) -> bool:
-    """Remove a group of `run_id` that is not complete; True if one was removed."""
-    if run_status(store, run_id) == PARTIAL:
-        shutil.rmtree(Path(store) / run_id, ignore_errors=True)
-        return True
-    return False
+def group_names(store: str | Path) -> list[str]:
+    """Names of the run groups present in `store` (every subdirectory)."""
+    store = Path(store)
+    return sorted(p.name for p in store.iterdir() if p.is_dir()) if store.is_dir() else []
+
+
+def set_aside(store: str | Path, run_id: str, reason: str) -> Path | None:
+    """Move the group of `run_id` out of the store into `damaged_dir`; never delete it.
+
+    A file ``<name>.reason.txt`` beside it says why. Returns where it went
+    (None if it was already gone: another task or driver moved it first).
+    """
+    store = Path(store).absolute()
+    dest_root = damaged_dir(store)
+    dest_root.mkdir(exist_ok=True)
+    stamp = _dt.datetime.now().strftime("%Y%m%dT%H%M%S")
+    dest = dest_root / f"{run_id}.{stamp}-{uuid.uuid4().hex[:6]}"
+    try:
+        os.rename(store / run_id, dest)  # same filesystem: atomic, nothing copied
+    except FileNotFoundError:
+        return None
+    (dest_root / f"{dest.name}.reason.txt").write_text(f"{reason}\n")
+    return dest
 
 
 @dataclass
@@ -196,7 +252,7 @@ class RunData:
 
 
 def write_run(store: str | Path, run_id: str, data: RunData) -> str:
-    """Write one run's group: staged, checked, marked complete, renamed in.
+    """Write one run's group: staged, read back, manifest and mark, synced, renamed in.
 
     Returns "written", or "exists" when a complete group of the same id was
     already there (another task won; ours is discarded, the results being
@@ -217,23 +273,32 @@ def write_run(store: str | Path, run_id: str, data: RunData) -> str:
         lengths = {len(v) for v in data.series.values()}
         if len(lengths) != 1:
             raise ValueError(f"series columns of {run_id} differ in length: {sorted(lengths)}")
+        snaps = np.ascontiguousarray(data.snapshots, dtype=np.float32)
+        if snaps.ndim != 3:
+            raise ValueError(f"snapshots must be (n_snap, L, L), got shape {snaps.shape}")
+        arrays = {name: np.ascontiguousarray(v) for name, v in data.series.items()}
+        arrays["snapshots"] = snaps
+        arrays["snapshot_k"] = np.asarray(data.snapshot_k, dtype=np.int64)
         attrs = {**data.attrs, "run_id": run_id, "series_columns": cols,
                  "host": socket.gethostname(), "pid": os.getpid(),
                  "created": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
                  "complete": False}
         g = zarr.open_group(LocalStore(str(tmp)), mode="w-", zarr_format=3,
                             attributes=_jsonable(attrs))
-        for name, values in data.series.items():
-            g.create_array(name, data=np.ascontiguousarray(values))
-        snaps = np.ascontiguousarray(data.snapshots, dtype=np.float32)
-        if snaps.ndim != 3:
-            raise ValueError(f"snapshots must be (n_snap, L, L), got shape {snaps.shape}")
-        side = snaps.shape[1:]
-        g.create_array("snapshots", data=snaps, chunks=(1, *side))
-        g.create_array("snapshot_k", data=np.asarray(data.snapshot_k, dtype=np.int64))
-        _verify(tmp, cols, lengths.pop(), snaps.shape)
-        g.attrs["complete"] = True  # last: only after every array is on disk
-        return _install(tmp, final)
+        for name, values in arrays.items():
+            chunks = (1, *snaps.shape[1:]) if name == "snapshots" else "auto"
+            g.create_array(name, data=values, chunks=chunks)
+        manifest = integrity.build_manifest(tmp, arrays)
+        # Last, in one metadata write: the manifest and the mark appear together.
+        g.update_attributes({integrity.MANIFEST: manifest, "complete": True})
+        problems = integrity.check_group(tmp)
+        if problems:
+            raise OSError(f"staged group of {run_id} fails its own check: "
+                          f"{integrity.summary(problems)}")
+        _fsync_tree(tmp)  # the data reaches the disk before the group is visible
+        status = _install(tmp, final)
+        _fsync_dir(store)
+        return status
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
@@ -243,15 +308,26 @@ def write_run(store: str | Path, run_id: str, data: RunData) -> str:
             pass
 
 
-def _verify(path: Path, cols: list[str], n: int, snap_shape: tuple) -> None:
-    import zarr
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # some filesystems cannot sync a directory; the files are synced
+    finally:
+        os.close(fd)
 
-    g = zarr.open_group(str(path), mode="r", zarr_format=3)
-    for c in cols:
-        if g[c].shape != (n,):
-            raise OSError(f"staged array {c} has shape {g[c].shape}, expected {(n,)}")
-    if g["snapshots"].shape != snap_shape:
-        raise OSError(f"staged snapshots have shape {g['snapshots'].shape}")
+
+def _fsync_tree(root: Path) -> None:
+    """fsync every file, then every directory, of a staged group."""
+    for dirpath, _dirs, files in os.walk(root, topdown=False):
+        for f in files:
+            fd = os.open(os.path.join(dirpath, f), os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        _fsync_dir(Path(dirpath))
 
 
 def _install(tmp: Path, final: Path) -> str:
@@ -262,9 +338,10 @@ def _install(tmp: Path, final: Path) -> str:
         except OSError as e:
             if e.errno not in (errno.ENOTEMPTY, errno.EEXIST):
                 raise
-        if run_status(final.parent, final.name) == COMPLETE:
+        status, reason = check_run(final.parent, final.name)
+        if status == COMPLETE:
             return "exists"
-        shutil.rmtree(final, ignore_errors=True)  # an incomplete leftover
+        set_aside(final.parent, final.name, reason)  # a damaged leftover: kept, not deleted
     raise OSError(f"could not move the group of {final.name} into {final.parent}")
 
 
@@ -287,20 +364,38 @@ def cleanup_staging(store: str | Path) -> None:
         pass
 
 
+class RunNotComplete(UserError):
+    """`read_run` of a run that is missing, partial or damaged; `reason` says why."""
+
+    def __init__(self, run_id: str, store: str | Path, status: str, reason: str) -> None:
+        self.run_id, self.status, self.reason = run_id, status, reason
+        super().__init__(f"run {run_id} is {status} in {store}" + (f": {reason}" if reason else ""))
+
+
 def read_run(store: str | Path, run_id: str, snapshots: bool = True) -> dict[str, Any]:
     """One complete run: {"attrs", "series": {col: array}, "snapshots", "snapshot_k"}.
 
-    `snapshots` is the zarr array itself (read lazily), or None if not asked
-    for. A run that is not complete is a UserError.
+    `snapshots` is the zarr array itself (read lazily, checked by size only),
+    or None if not asked for. The series and snapshot_k are checked against
+    the manifest's checksums as they are read. A run that is not complete, or
+    is damaged, is a UserError saying what is wrong.
     """
     import zarr
 
-    status = run_status(store, run_id)
+    status, reason = check_run(store, run_id)
     if status != COMPLETE:
-        raise UserError(f"run {run_id} is {status} in {store}")
-    g = zarr.open_group(str(Path(store) / run_id), mode="r", zarr_format=3)
-    attrs = dict(g.attrs)
-    series = {c: g[c][:] for c in attrs["series_columns"]}
+        raise RunNotComplete(run_id, store, status, reason)
+    try:
+        g = zarr.open_group(str(Path(store) / run_id), mode="r", zarr_format=3)
+        attrs = dict(g.attrs)
+        series = {c: g[c][:] for c in attrs["series_columns"]}
+        snapshot_k = g["snapshot_k"][:]
+    except Exception as e:  # noqa: BLE001 - any decode error of any codec is damage
+        raise RunNotComplete(run_id, store, DAMAGED, integrity.one_line(e)) from None
+    for name, values in [*series.items(), ("snapshot_k", snapshot_k)]:
+        problem = integrity.check_values(attrs[integrity.MANIFEST], name, values)
+        if problem:
+            raise RunNotComplete(run_id, store, DAMAGED, problem)
     return {"attrs": attrs, "series": series,
             "snapshots": g["snapshots"] if snapshots else None,
-            "snapshot_k": g["snapshot_k"][:]}
+            "snapshot_k": snapshot_k}

@@ -66,9 +66,9 @@ def run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
     """Simulate one run of a sweep and write its group into the store.
 
     Idempotent: a complete group of `run_id` already in the store is left
-    alone (status "exists"); a partial one is deleted first. Raises whatever
-    the simulation raises (a guard, a bad parameter); the driver reports it.
-    Returns a small summary dict.
+    alone (status "exists"); one that is not complete is set aside first.
+    Raises whatever the simulation raises (a guard, a bad parameter); the
+    driver reports it. Returns a small summary dict.
     """
     with _TAICHI_LOCK:
         return _run_one(params_dict, run_id, store_path, snapshot_ks, arch, threads, coords)
@@ -97,12 +97,15 @@ def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
 
 def _complete_or_cleared(store_path: str, run_id: str) -> dict[str, Any] | None:
     """The summary of a run already complete in the store; otherwise None,
-    after deleting any partial group it left (tasks are idempotent)."""
+    after setting aside any group that is not complete (tasks are idempotent;
+    the driver normally did this already, and nothing is ever deleted)."""
     from . import store
 
-    if store.run_status(store_path, run_id) == store.COMPLETE:
+    status, reason = store.check_run(store_path, run_id)
+    if status == store.COMPLETE:
         return {"run_id": run_id, "status": "exists", "wall_s": 0.0}
-    store.delete_partial(store_path, run_id)
+    if status != store.MISSING:
+        store.set_aside(store_path, run_id, reason)
     return None
 
 
