@@ -9,8 +9,9 @@ Definitions (the same as `tiheap.experiments.reproduce`, which imports
 
 * A *combination* is one value of every sweep axis except ``seed``; its runs
   are the seeds. Only complete runs are fitted, over the shakes k at which
-  every one of them has a finite V; missing or incomplete runs are counted
-  (``n_missing``) and listed, never fitted.
+  every one of them has a finite V; missing, incomplete or damaged runs are
+  counted (``n_missing``) and listed, never fitted (``damaged_runs`` says
+  what is wrong with each damaged one).
 * Ensemble stage fit (`tiheap.analysis.ensemble_fit`): the piecewise-linear
   fit of the seed-mean of ln V on ln k (k >= 1; flat, V ~ k^z, flat) gives
   k0, z and ks; ``*_se`` are bootstrap standard errors over seeds (``n_boot``
@@ -238,6 +239,14 @@ def _analyze_sweep(ds: Any, n_boot: int, seed: int) -> dict[str, Any]:
     }
     res["n_missing"] = res["n_runs"] - res["n_complete"]
     res["missing_runs"] = [r for row in rows for r in row["missing_runs"]]
+    # Damaged runs are among the missing ones (open_sweep reads them as such).
+    if "damage" in ds:
+        damage = np.asarray(ds["damage"].values).astype(str)
+        res["damaged_runs"] = {str(r): str(d) for r, d in
+                               zip(np.asarray(ds["run_id"].values).astype(str).flat,
+                                   damage.flat, strict=True) if d}
+    else:
+        res["damaged_runs"] = {}
     if "gamma" in group_axes and len(axes["gamma"]) >= 2:
         res["gamma_fits"] = _gamma_fits(rows, group_axes, axes)
     return res
@@ -401,15 +410,33 @@ def format_table(res: Mapping[str, Any]) -> str:
         lines.append(f"    ({gf['gamma_c_criterion']})")
     if res["n_missing"]:
         lines.append("")
+        n_bad = len(res.get("damaged_runs", {}))
+        bad = f"; {n_bad} of them damaged, see `tiheap verify`" if n_bad else ""
         lines.append(f"{res['n_missing']} of {res['n_runs']} runs missing or incomplete "
-                     f"(not fitted)")
+                     f"(not fitted{bad})")
     return "\n".join(lines)
 
 
 def analyze_command(path: str | Path, json_path: str | Path | None = None,
                     n_boot: int = DEFAULT_N_BOOT) -> int:
-    """What `python -m tiheap analyze` does: fit, print the table, write the JSON."""
-    res = analyze(path, n_boot=n_boot, json_path=json_path)
+    """What `python -m tiheap analyze` does: fit, print the table, write the JSON.
+
+    A damaged run is one line on stderr (``tiheap: warning: run ... is
+    damaged (...)``), not Python's two-line warning format.
+    """
+    import sys
+    import warnings
+
+    from ..sweep.dataset import DamagedRunWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DamagedRunWarning)
+        res = analyze(path, n_boot=n_boot, json_path=json_path)
+    for w in caught:
+        if issubclass(w.category, DamagedRunWarning):
+            print(f"tiheap: warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     print(format_table(res))
     print(f"\nresults in {res['json']}")
     return 0

@@ -33,13 +33,20 @@ from . import store as _store
 _INT_COLUMNS = {"k", "mass_drift", "flight_steps", "bounces", "hops", "sweeps"}
 
 
+class DamagedRunWarning(UserWarning):
+    """A run of a sweep store is damaged or incomplete and is read as missing."""
+
+
 def open_sweep(path: str | Path) -> xr.Dataset:
     """A sweep store, or one run's output directory, as an xarray Dataset.
 
     Sweep: dims are the axes (``gamma``, ``nbar``, ``seed``, ... with sorted
     coordinates) and ``k``; every series column is a float64 variable over
-    (axes..., k), NaN where a run is missing, incomplete or shorter; ``complete``
-    and ``run_id`` are over (axes...); ``snapshots`` (lazy, dask) is over
+    (axes..., k), NaN where a run is missing, incomplete or shorter; ``complete``,
+    ``run_id`` and ``damage`` are over (axes...); a run whose group fails its
+    manifest check, or whose series fail their checksums, is read as missing,
+    with one `DamagedRunWarning` naming it and ``damage`` saying what is
+    wrong; ``snapshots`` (lazy, dask; checked by size, not checksum) is over
     (axes..., snap, x, y) with ``snapshot_k``. ``attrs`` hold the base
     parameters, ``sweep_axes`` and the spec (JSON). Run directory: dims (k,),
     attrs are its parameters and provenance.
@@ -115,8 +122,6 @@ def _sort_key(v: Any) -> tuple:
 
 
 def _open_store(path: Path) -> xr.Dataset:
-    import zarr
-
     meta = _store.read_sweep_attrs(path)
     axes = {name: sorted(vals, key=_sort_key) for name, vals in meta["axes"].items()}
     dims = list(axes)
@@ -125,6 +130,7 @@ def _open_store(path: Path) -> xr.Dataset:
 
     run_ids = np.full(shape, "", dtype=object)
     complete = np.zeros(shape, dtype=bool)
+    damage = np.full(shape, "", dtype=object)
     run_wall = np.full(shape, math.nan)
     cells: dict[tuple, str] = {}
     for rid, coords in meta["runs"].items():
@@ -133,23 +139,34 @@ def _open_store(path: Path) -> xr.Dataset:
         except KeyError:
             continue  # a run of coordinates the axes no longer list
         run_ids[cell] = rid
-        if _store.run_status(path, rid) == _store.COMPLETE:
-            cells[cell] = rid
+        cells[cell] = rid
 
-    def load(rid: str) -> dict:
-        g = zarr.open_group(str(path / rid), mode="r", zarr_format=3)
-        attrs = dict(g.attrs)
-        return {"run_id": rid, "series": {c: g[c][:] for c in attrs["series_columns"]},
-                "snapshots": g["snapshots"], "snapshot_k": g["snapshot_k"][:],
-                "wall_s": float(attrs.get("wall_s", math.nan))}
+    def load(rid: str) -> dict | _store.RunNotComplete:
+        # read_run checks the group against its manifest and the series
+        # against their checksums; damage comes back as a value, not a raise.
+        try:
+            r = _store.read_run(path, rid, snapshots=True)
+        except _store.RunNotComplete as e:
+            return e
+        return {"run_id": rid, "series": r["series"], "snapshots": r["snapshots"],
+                "snapshot_k": r["snapshot_k"], "wall_s": float(r["attrs"].get("wall_s", math.nan))}
 
     # Opening a group costs ~2 ms per array, mostly waiting on zarr's I/O
     # loop: a few threads overlap it (2-3x faster on large sweeps).
     with ThreadPoolExecutor(max_workers=8) as pool:
-        loaded = dict(zip(cells, pool.map(load, cells.values()), strict=True))
-    for cell, run in loaded.items():
-        complete[cell] = True
-        run_wall[cell] = run["wall_s"]
+        results = dict(zip(cells, pool.map(load, cells.values()), strict=True))
+    loaded: dict[tuple, dict] = {}
+    for cell, run in results.items():
+        if isinstance(run, dict):
+            loaded[cell] = run
+            complete[cell] = True
+            run_wall[cell] = run["wall_s"]
+        elif run.status != _store.MISSING:
+            damage[cell] = f"{run.status}: {run.reason}"
+            warnings.warn(DamagedRunWarning(
+                f"run {run.run_id} is {run.status} ({run.reason}); read as missing "
+                f"(`tiheap verify {path} --repair` sets it aside, the next sweep redoes it)"),
+                stacklevel=3)
 
     columns: list[str] = []
     for run in loaded.values():
@@ -166,6 +183,7 @@ def _open_store(path: Path) -> xr.Dataset:
                 arr[cell + (slice(0, len(v)),)] = v
         data_vars[c] = (dims + ["k"], arr)
     data_vars["complete"] = (dims, complete)
+    data_vars["damage"] = (dims, damage.astype(str))  # "" unless partial or damaged
     data_vars["run_id"] = (dims, run_ids.astype(str))
     data_vars["run_wall_s"] = (dims, run_wall)
     coords: dict[str, Any] = {d: np.asarray(v) for d, v in axes.items()}
