@@ -1,11 +1,12 @@
-"""`tiheap sweep SWEEP.toml [--workers N] [--scheduler ADDRESS] [--store PATH]`.
+"""`tiheap sweep SWEEP.toml [--workers N] [--scheduler ADDRESS] [--store PATH] [--verify]`.
 
 A thin layer over `run_sweep`, shaped to be plugged into tiheap's CLI
 (`add_sweep_parser(subparsers)` + `sweep_command(args)`), and runnable on
 its own as ``python -m tiheap.sweep.command`` until it is.
 
 Exit codes: 0 every run complete; 1 some run failed (the others are kept;
-run again to retry); 2 bad input (one line on stderr); 130 interrupted.
+run again to retry); 2 bad input, or the store is in use by another driver
+(one line on stderr); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ DESCRIPTION = (
     "Run every combination of a sweep's axes (one simulation each) on Dask "
     "distributed and write them into one zarr store. Resumable: runs already "
     "complete in the store are skipped, so the same command continues an "
-    "interrupted sweep.")
+    "interrupted sweep; damaged runs are set aside and redone.")
 
 
 def _positive_int(text: str) -> int:
@@ -49,6 +50,9 @@ def configure_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="zarr store (default: <spec stem>.zarr next to the spec)")
     p.add_argument("--retries", type=int, default=1, metavar="R",
                    help="resubmit a failed run R times before reporting it failed")
+    p.add_argument("--verify", action="store_true",
+                   help="before skipping a run already in the store, check the checksums of "
+                   "all its arrays (default: a cheap check of its arrays and sizes)")
     p.add_argument("--no-progress", dest="progress", action="store_false",
                    help="no progress bar (default: shown on a terminal)")
     p.set_defaults(progress=None, func=sweep_command)
@@ -70,7 +74,7 @@ def sweep_command(args: argparse.Namespace) -> int:
     try:
         result = run_sweep(args.spec, store=args.store, workers=args.workers,
                            scheduler=args.scheduler, progress=progress,
-                           retries=args.retries)
+                           retries=args.retries, verify=args.verify)
     except UserError as e:
         print(f"tiheap: error: {e}", file=sys.stderr)
         return 2

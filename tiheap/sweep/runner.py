@@ -27,6 +27,7 @@ from typing import Any
 
 from ..errors import UserError
 from . import store as _store
+from .lock import StoreLock
 from .spec import RunSpec, SweepSpec, load_spec
 
 logger = logging.getLogger("tiheap.sweep")
@@ -77,6 +78,9 @@ class SweepResult:
     done: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     failed: list[RunFailure] = field(default_factory=list)
+    #: Runs whose group was there but not complete: run id -> (what was
+    #: wrong, where the group was set aside). They are redone.
+    damaged: dict[str, tuple[str, Path | None]] = field(default_factory=dict)
     summaries: dict[str, dict] = field(default_factory=dict, repr=False)
     wall_s: float = 0.0
 
@@ -85,9 +89,12 @@ class SweepResult:
         return not self.failed
 
     def report(self) -> str:
+        damaged = f", {len(self.damaged)} damaged and redone" if self.damaged else ""
         lines = [f"tiheap sweep: {self.total} runs in {self.store}: {len(self.done)} done, "
-                 f"{len(self.skipped)} already complete, {len(self.failed)} failed "
+                 f"{len(self.skipped)} already complete, {len(self.failed)} failed{damaged} "
                  f"({self.wall_s:.1f} s)"]
+        for rid, (reason, dest) in self.damaged.items():
+            lines.append(f"  DAMAGED {rid}: {reason} (set aside in {dest})")
         for f in self.failed:
             lines.append(f"  FAILED {f.run_id} after {f.attempts} attempt"
                          f"{'s' if f.attempts != 1 else ''}: {f.error}")
@@ -104,7 +111,7 @@ def default_store(spec_path: str | Path) -> Path:
 
 def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None,
               workers: int | None = None, scheduler: Any = None, progress: bool = True,
-              retries: int = 1) -> SweepResult:
+              retries: int = 1, verify: bool = False) -> SweepResult:
     """Run the sweep described by `spec_path` into a zarr store; resumable.
 
     `store` defaults to ``<spec stem>.zarr`` beside the spec. `workers` is the
@@ -113,6 +120,12 @@ def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None
     file, or a `distributed.Client`/cluster object, and replaces the embedded
     cluster. A failed run is resubmitted `retries` times, then listed in
     `SweepResult.failed`; bad input raises `UserError` before any work.
+
+    A run is skipped only when its group passes the cheap check against its
+    manifest (arrays, shapes, chunk sizes), or with `verify` the full
+    checksum check; a group that fails is set aside (`store.set_aside`, never
+    deleted) and redone. The store is locked for the whole call (`lock`): a
+    second driver on the same store raises `StoreLocked`.
     """
     t0 = time.perf_counter()
     _check_not_spawned_child()
@@ -135,18 +148,23 @@ def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None
                         "size the cluster itself (e.g. cluster.scale(N))")
 
     runs = spec.runs()
-    _store.init_store(store_path, spec.to_dict(), spec.axes, spec.base_params,
-                      {r.run_id: r.coords for r in runs})
-    complete = _store.complete_runs(store_path, [r.run_id for r in runs])
-    result = SweepResult(store=store_path, total=len(runs))
-    result.skipped = [r.run_id for r in runs if r.run_id in complete]
-    todo = [r for r in runs if r.run_id not in complete]
-    if todo:
-        import dask
+    with StoreLock(store_path, "sweep"):
+        _store.init_store(store_path, spec.to_dict(), spec.axes, spec.base_params,
+                          {r.run_id: r.coords for r in runs})
+        result = SweepResult(store=store_path, total=len(runs))
+        checks = _store.check_runs(store_path, [r.run_id for r in runs], full=verify)
+        for rid, (status, reason) in checks.items():
+            if status in (_store.PARTIAL, _store.DAMAGED):
+                result.damaged[rid] = (reason, _store.set_aside(store_path, rid, reason))
+        result.skipped = [r.run_id for r in runs if checks[r.run_id][0] == _store.COMPLETE]
+        todo = [r for r in runs if checks[r.run_id][0] != _store.COMPLETE]
+        if todo:
+            import dask
 
-        with dask.config.set(DASK_CONFIG):
-            _execute(spec, todo, store_path, result, workers, scheduler, progress, retries)
-    _store.cleanup_staging(store_path)
+            with dask.config.set(DASK_CONFIG):
+                _execute(spec, todo, store_path, result, workers, scheduler, progress,
+                         retries)
+        _store.cleanup_staging(store_path)
     result.wall_s = time.perf_counter() - t0
     return result
 
