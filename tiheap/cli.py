@@ -13,7 +13,7 @@ from pathlib import Path
 from .errors import UserError
 from .params import DOCS, Params, load_config, xi_from_grain_diameter
 
-SUBCOMMANDS = ("run", "resume", "bench", "reproduce", "sweep", "analyze", "movie")
+SUBCOMMANDS = ("run", "resume", "bench", "reproduce", "sweep", "verify", "analyze", "movie")
 
 # CLI flag -> parameter name (flags use dashes, TOML keys underscores).
 _PARAM_FLAGS = ["L", "gamma", "nbar", "delta", "shakes", "seed", "xi", "nu", "eta", "cutoff",
@@ -133,6 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .sweep.command import add_sweep_parser
 
     add_sweep_parser(sub)
+    from .sweep.verify import add_verify_parser
+
+    add_verify_parser(sub)
 
     an = sub.add_parser("analyze", help="stage fits of a sweep store or a run directory",
                         description="Fit k0, z and ks (bootstrap errors over seeds) for every "
@@ -231,6 +234,10 @@ def main(argv: list[str] | None = None) -> int:
             from .sweep.command import sweep_command
 
             return sweep_command(args)
+        if args.command == "verify":
+            from .sweep.verify import verify_command
+
+            return verify_command(args)
         if args.command == "reproduce":
             from .experiments.reproduce import reproduce
 
