@@ -1,0 +1,151 @@
+"""What the two baselines share: the model's parameters, the observable and
+the timing method. Nothing here imports Taichi or Numba."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Model:
+    """Model parameters (MODEL.md's defaults) and the baselines' numerics.
+
+    `dt` is the RK4 step (half of tiheap's default 0.02: a baseline has no
+    reason to sit at the edge of accuracy).
+
+    `avalanche` chooses the relaxation scheme (both explicit, in flux form):
+
+    * "adaptive" (default): explicit Euler of dn/dtau = -div J with the
+      step of `avalanche_dtau` (from the steepest face, capped at
+      eta * avalanche_dt). It follows the continuum flow: halving the step
+      changes ln V after a shake by < 0.001.
+    * "limited": tiheap's scheme, a fixed eta dtau = eta * avalanche_dt and
+      the per-face fraction c = min(eta dtau (beta s^2 - 1),
+      0.25 (1 - tan(theta_c) / s)). Steep faces move less than the
+      continuum flux says, which changes where relaxation stops (ln V after
+      one shake at L = 32, gamma = 10 is ~0.016 lower than "adaptive").
+    """
+
+    xi: float = 5.959
+    nu: float = 1.0
+    eta: float = 1.0
+    theta_c: float = math.pi / 6.0
+    cutoff: float = 0.01
+    n0sq: float = 1.0 / 3.0
+    n1sq: float = 2.0 / 3.0
+    dt: float = 0.01
+    avalanche: str = "adaptive"  # or "limited" (tiheap's scheme)
+    avalanche_dt: float = 0.1  # cap on dtau ("adaptive"), the fixed dtau ("limited")
+    max_sweeps: int = 1_000_000
+    max_flight_time: float = 1.0e4
+
+    def __post_init__(self) -> None:
+        if not (self.dt > 0 and self.nu >= 0 and self.nu * self.dt <= 0.3):
+            raise ValueError(f"need dt > 0, nu >= 0 and nu*dt <= 0.3 (RK4 stability), "
+                             f"got dt={self.dt}, nu={self.nu}")
+        if self.dt > 0.2 / math.sqrt(self.xi):
+            raise ValueError("dt must resolve the shortest flight that moves mass: "
+                             f"dt <= 0.2/sqrt(xi) = {0.2 / math.sqrt(self.xi):.3g}")
+        if not 0 < self.avalanche_dt * self.eta <= 0.125:
+            raise ValueError("eta * avalanche_dt must be in (0, 1/8] (avalanche stability)")
+        if self.avalanche not in ("adaptive", "limited"):
+            raise ValueError(f"avalanche must be 'adaptive' or 'limited', got {self.avalanche!r}")
+
+    @classmethod
+    def of(cls, params: dict) -> Model:
+        known = {f.name for f in fields(cls)}
+        unknown = set(params) - known
+        if unknown:
+            raise TypeError(f"unknown model parameter(s) {sorted(unknown)}; known: {sorted(known)}")
+        return cls(**params)
+
+    @property
+    def beta(self) -> float:
+        return 1.0 / math.tan(self.theta_c) ** 2
+
+    @property
+    def sc(self) -> float:
+        """Critical slope tan(theta_c)."""
+        return math.tan(self.theta_c)
+
+    @property
+    def sc2(self) -> float:
+        """Squared critical slope tan^2(theta_c): flux only on steeper faces."""
+        return math.tan(self.theta_c) ** 2
+
+    @property
+    def stop2(self) -> float:
+        """Squared stop slope (tan(theta_c) (1 + cutoff))^2."""
+        return (math.tan(self.theta_c) * (1.0 + self.cutoff)) ** 2
+
+    def gamma_0(self, nbar: float) -> float:
+        """Mean-field depinning threshold of a uniform layer."""
+        return math.sqrt(1.0 / self.xi) * (nbar * nbar + self.n1sq) / self.n0sq
+
+
+def avalanche_dtau(s2max: float, m: Model) -> float:
+    """eta * dtau of the next avalanche sweep: for "adaptive", from the steepest face.
+
+    The flux J = -eta (beta s^2 - 1) grad n has, along the face normal, the
+    tangent diffusivity D = dJ/d|grad n| = eta (3 beta s^2 - 1); an explicit
+    5-point sweep is stable for dtau <= 1 / (4 D). Taking D at the steepest
+    face bounds it everywhere, and every face then moves a fraction
+    c = eta dtau (beta s^2 - 1) < 1/12 of its density difference, so a cell
+    gives away at most a third of what it holds (n >= 0 with no separate
+    outflow limiter) and no face overshoots the angle of repose. At the angle
+    of repose the bound is eta dtau = 1/8; it is capped at
+    eta * `avalanche_dt` (0.1, tiheap's fixed sweep) so the last, slow,
+    near-critical sweeps advance as far as tiheap's.
+    """
+    if m.avalanche == "limited":
+        return m.eta * m.avalanche_dt
+    return min(m.eta * m.avalanche_dt, 1.0 / (4.0 * (3.0 * m.beta * s2max - 1.0)))
+
+
+def initial_layer(rng_random: Callable[[tuple[int, int]], np.ndarray], L: int, nbar: float,
+                  delta: float) -> np.ndarray:
+    """n uniform in [nbar (1 - delta), nbar (1 + delta)], float64."""
+    return nbar * (1.0 + delta * (2.0 * rng_random((L, L)) - 1.0))
+
+
+def volume(n: np.ndarray) -> float:
+    """Heaplet volume V = l^3 with l = sum n^2 / sum n."""
+    return float((n * n).sum() / n.sum()) ** 3
+
+
+def check_args(L: int, gamma: float, shakes: int, nbar: float, delta: float) -> None:
+    if L < 3:
+        raise ValueError(f"L must be >= 3, got {L}")
+    if shakes < 0:
+        raise ValueError(f"shakes must be >= 0, got {shakes}")
+    if gamma <= 0 or nbar <= 0 or not 0 <= delta < 1:
+        raise ValueError("need gamma > 0, nbar > 0 and 0 <= delta < 1")
+
+
+def seconds_per_shake(run: Callable[..., np.ndarray], L: int, gamma: float, first: int,
+                      last: int, seed: int = 0, threads: int | None = None,
+                      **model_params: Any) -> float:
+    """Seconds per shake over shakes first+1..last of one run.
+
+    Early shakes (a nearly flat layer, long flights) and late ones (heaps)
+    cost differently, so this times a run to `last` and a run to `first` from
+    the same seed (the same trajectory) and divides the difference by
+    `last - first`. A tiny run first compiles / warms everything up.
+    """
+    if not 0 <= first < last:
+        raise ValueError(f"need 0 <= first < last, got first={first}, last={last}")
+    run(8, gamma, 1, seed=seed, threads=threads, **model_params)  # compile, warm caches
+
+    def timed(k: int) -> float:
+        t = time.perf_counter()
+        run(L, gamma, k, seed=seed, threads=threads, **model_params)
+        return time.perf_counter() - t
+
+    t_first = timed(first)
+    return (timed(last) - t_first) / (last - first)
