@@ -66,8 +66,8 @@ class VerifyResult:
                          f" set aside in {_store.damaged_dir(self.store)}; the next "
                          f"`tiheap sweep` of this store redoes them")
         elif self.damaged:
-            lines.append("  `tiheap verify STORE --repair` sets them aside (nothing is "
-                         "deleted); the next `tiheap sweep` then redoes them")
+            lines.append(f"  `tiheap verify {self.store} --repair` sets them aside (nothing "
+                         f"is deleted); the next `tiheap sweep` then redoes them")
         if self.missing:
             lines.append("  missing runs were not computed yet (or their groups were "
                          "removed): the next `tiheap sweep` computes them")
@@ -75,7 +75,7 @@ class VerifyResult:
 
 
 def verify_store(store: str | Path, repair: bool = False, full: bool = True) -> VerifyResult:
-    """Check every run of `store` (listed in its root, or present as a group).
+    """Check every run of `store` (listed in its root, or present as a zarr group).
 
     With `repair` the store is locked and every damaged or incomplete group
     is set aside. A path that is not a sweep store is a UserError.
@@ -86,7 +86,10 @@ def verify_store(store: str | Path, repair: bool = False, full: bool = True) -> 
         raise UserError(f"{store} does not exist")
     attrs = _store.read_sweep_attrs(store)
     listed = list(attrs.get("runs", {}))
-    run_ids = listed + [g for g in _store.group_names(store) if g not in set(listed)]
+    # Groups the root does not list are checked too, but only zarr groups:
+    # other folders in the store (movies/) are not runs.
+    run_ids = listed + [g for g in _store.group_names(store)
+                        if g not in set(listed) and (store / g / "zarr.json").exists()]
     result = VerifyResult(store=store, full=full)
     with StoreLock(store, "verify --repair") if repair else contextlib.nullcontext():
         for rid, (status, reason) in _store.check_runs(store, run_ids, full=full).items():
