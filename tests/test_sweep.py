@@ -11,6 +11,7 @@ import json
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -24,6 +25,8 @@ from tiheap.errors import ParameterError, UserError
 from tiheap.params import Params
 from tiheap.sweep import load_spec, open_sweep, run_sweep
 from tiheap.sweep import store as st
+from tiheap.sweep.dataset import DamagedRunWarning
+from tiheap.sweep.lock import lock_path
 from tiheap.sweep.spec import SnapshotSpec, parse_spec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -184,10 +187,13 @@ def test_store_partial_groups_are_not_complete(tmp_path: Path) -> None:
     g = zarr.open_group(str(path / rid), mode="w", attributes={"run_id": rid})
     g.create_array("V", data=np.zeros(5))
     assert st.run_status(path, rid) == st.PARTIAL
-    assert open_sweep(path)["complete"].values.tolist() == [False, False, False]
-    # ...deleted and replaced by the next writer.
+    with pytest.warns(DamagedRunWarning, match=f"run {rid} is partial"):
+        assert open_sweep(path)["complete"].values.tolist() == [False, False, False]
+    # ...set aside (never deleted) and replaced by the next writer.
     assert st.write_run(path, rid, fake_run(runs[1].params)) == "written"
     assert st.run_status(path, rid) == st.COMPLETE
+    (aside,) = (p for p in st.damaged_dir(path).iterdir() if p.is_dir())
+    assert aside.name.rsplit(".", 1)[0] == rid and (aside / "V" / "zarr.json").is_file()
     # A write that fails before the end leaves nothing in the store.
     rid2 = runs[2].run_id
     bad = fake_run(runs[2].params)
@@ -366,10 +372,23 @@ def test_killed_driver_resumes_exactly_once(tmp_path: Path) -> None:
     ids = [r.run_id for r in runs]
     store = tmp_path / "kill.zarr"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
+    lock = lock_path(store)
     driver = subprocess.Popen(_sweep_cmd(spec_path), cwd=tmp_path, env=env,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 150
+        while not lock.exists():
+            assert driver.poll() is None, driver.communicate()
+            assert time.monotonic() < deadline, "the driver took no lock"
+            time.sleep(0.05)
+        # A second driver of the same sweep refuses, in one line: nothing twice.
+        second = subprocess.run(_sweep_cmd(spec_path), cwd=tmp_path, env=env,
+                                capture_output=True, text=True, timeout=120)
+        assert second.returncode == 2, second
+        assert second.stderr.startswith(f"tiheap: error: store {store} is in use by another "
+                                        f"tiheap sweep (pid {driver.pid} on "
+                                        f"{socket.gethostname()} since ")
+        assert second.stderr.count("\n") == 1 and not second.stdout
         while not (store.exists() and st.complete_runs(store, ids)):
             assert driver.poll() is None, driver.communicate()
             assert time.monotonic() < deadline, "no run completed in time"
@@ -392,13 +411,20 @@ def test_killed_driver_resumes_exactly_once(tmp_path: Path) -> None:
     assert {p.name for p in store.iterdir() if p.is_dir()} == before
     kept = sorted(before)[0]
     kept_attrs = st.read_run(store, kept)["attrs"]
+    stale = json.loads(lock.read_text())
+    assert stale["pid"] == driver.pid
 
     rerun = subprocess.run(_sweep_cmd(spec_path), cwd=tmp_path, env=env,
                            capture_output=True, text=True, timeout=240)
     assert rerun.returncode == 0, rerun.stderr
     assert (f"{len(ids) - len(before)} done, {len(before)} already complete, 0 failed"
             in rerun.stdout), rerun.stdout
-    assert rerun.stderr.strip() == "", rerun.stderr  # workers print nothing
+    # The killed driver's lock is stale (its pid is gone): taken over, said in
+    # one line; workers print nothing.
+    assert rerun.stderr.splitlines() == [
+        f"tiheap sweep: took over the stale lock of pid {driver.pid} on "
+        f"{socket.gethostname()} since {stale['since']} (pid {driver.pid} is not running)"]
+    assert not lock.exists()
     assert sorted(p.name for p in store.iterdir() if p.is_dir()) == sorted(ids)
     assert st.complete_runs(store, ids) == set(ids)
     assert not st.staging_dir(store).exists()
