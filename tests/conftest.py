@@ -74,14 +74,22 @@ def pooled_state():
 
     taken = []
 
-    def get(L: int):
-        s = _state.acquire(L)
+    def get(L: int, schedule: str | None = None):
+        """`schedule`: force one (kernels/flight.py); "rows" then cuts the lattice
+        into 3 row blocks, "sites" gets the GPU schedule's fields."""
+        s = _state.acquire(L, site_parallel=schedule == "sites",
+                           blocks=3 if schedule == "rows" else None)
+        s.schedule = schedule
         taken.append(s)
         return s
 
     yield get
     for s in taken:
         _state.release(s)
+
+
+#: The kernel schedules; each must give the same bits.
+SCHEDULES = ["replicas", "rows", "sites"]
 
 
 @ti.kernel
@@ -112,12 +120,22 @@ def set_replica(s, p: Params) -> None:
 
 
 @ti.kernel
-def _scatter_kernel(s: ti.template(), shake: ti.i32):
-    for r, i, j in s.nq:
-        hop.scatter_site(s, r, i, j, shake)
+def _scatter_kernel(s: ti.template(), pending: ti.types.ndarray(dtype=ti.i32, ndim=2),
+                    rmax: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                    nbounce: ti.types.ndarray(dtype=ti.i32, ndim=2), shake: ti.i32):
+    for i, j in ti.ndrange(pending.shape[0], pending.shape[1]):
+        if pending[i, j] > 0:
+            hops = hop.scatter(s, 0, i, j, pending[i, j], rmax[i, j], nbounce[i, j], shake,
+                               s.nq)
+            ti.atomic_add(s.row_hops[0, i], hops)
 
 
-def scatter_all(s, seed: int, shake: int) -> None:
-    """Redistribute every site's pending mass, as the kernels do after bounces."""
+def scatter_all(s, seed: int, shake: int, pending: np.ndarray, rmax: np.ndarray,
+                nbounce: np.ndarray) -> None:
+    """Scatter `pending` quanta of every site of replica 0 into its density with hop
+    ranges `rmax`, as a bounce does; `nbounce` is the bounce index of each site
+    (part of the RNG key). Hop counts are added to `row_hops`."""
     s.seed.from_numpy(np.full(s.R, seed, np.uint32))
-    _scatter_kernel(s, shake)
+    _scatter_kernel(s, np.ascontiguousarray(pending, np.int32),
+                    np.ascontiguousarray(rmax, np.float32),
+                    np.ascontiguousarray(nbounce, np.int32), shake)

@@ -16,7 +16,7 @@ from conftest import THREADS, laplacian_of, put, record_dicts, run_worker, scatt
 from tiheap import simulation
 from tiheap.kernels import avalanche
 from tiheap.params import QUANTA_PER_GRAIN as Q
-from tiheap.simulation import SWEEP_PAIRS_PER_CHECK, Simulation
+from tiheap.simulation import Simulation
 
 # ---- independent float64 helpers ------------------------------------------------
 
@@ -105,9 +105,9 @@ def test_mass_conservation_many_shakes():
 # ---- avalanche ------------------------------------------------------------------------
 
 
-def relax(state, p, pairs_per_check: int = SWEEP_PAIRS_PER_CHECK, each_pair=None) -> int:
+def relax(state, p, pairs_per_check: int | None = None, each_pair=None) -> int:
     """Simulation's avalanche loop with a chosen check interval."""
-    hook = None if each_pair is None else (lambda st: each_pair(st.nq.to_numpy()[0]))
+    hook = None if each_pair is None else (lambda nq: each_pair(nq[0]))
     return int(simulation.relax(state, p, pairs_per_check, on_pair=hook)[0])
 
 
@@ -192,7 +192,7 @@ def test_avalanche_independent_of_check_interval(pooled_state):
     p = small_params(L)
     s = pooled_state(L)
     results = []
-    for pairs in (1, 3, SWEEP_PAIRS_PER_CHECK, 7):
+    for pairs in (1, 3, None, 7):
         s.set_nq(_column(L))
         sweeps = relax(s, p, pairs_per_check=pairs)
         results.append((sweeps, s.nq.to_numpy()[0]))
@@ -235,19 +235,15 @@ def p_home_exact(rmax: float) -> float:
 
 def scatter_one_site(s, site, mass_q, rmax, shake, seed=17):
     """Let one site scatter `mass_q` quanta with range `rmax` on an empty
-    lattice (the kernel path of a bounce); returns (quanta, hops, pending)."""
+    lattice (the kernel path of a bounce); returns (quanta, hops)."""
     L = s.L
     z = np.zeros((L, L), np.int32)
     put(s.nq, z)
     pend = z.copy()
     pend[site] = mass_q
-    put(s.pending, pend)
-    put(s.rmax, np.full((L, L), rmax, np.float32))
-    put(s.nbounce, np.ones((L, L), np.int32))
     put(s.row_hops, np.zeros(L, np.int32))
-    scatter_all(s, seed, shake)
-    return (s.nq.to_numpy()[0].astype(np.int64), int(s.row_hops.to_numpy()[0].sum()),
-            s.pending.to_numpy()[0])
+    scatter_all(s, seed, shake, pend, np.full((L, L), rmax, np.float32), z)
+    return s.nq.to_numpy()[0].astype(np.int64), int(s.row_hops.to_numpy()[0].sum())
 
 
 def test_hop_displacement_distribution(pooled_state):
@@ -260,8 +256,8 @@ def test_hop_displacement_distribution(pooled_state):
     counts = np.zeros((L, L), np.int64)
     s = pooled_state(L)
     for shake in range(1, 5):
-        nq, hops, pend = scatter_one_site(s, site, mass_q, rmax, shake)
-        assert int(nq.sum()) == mass_q and np.all(pend == 0) and nq.min() >= 0
+        nq, hops = scatter_one_site(s, site, mass_q, rmax, shake)
+        assert int(nq.sum()) == mass_q and nq.min() >= 0
         partial = nq % Q
         # Whole grains arrive whole; exactly one cell holds the last packet.
         assert np.count_nonzero(partial) == 1 and partial.max() == frac
@@ -336,8 +332,8 @@ def test_hop_wraps_periodically(pooled_state):
     packet displaced by a nonzero vector, even one that wraps back home."""
     L, site, rmax = 16, (3, 5), 37.3
     mass_q = 30000 * Q
-    nq, hops, pend = scatter_one_site(pooled_state(L), site, mass_q, rmax, shake=1)
-    assert int(nq.sum()) == mass_q and np.all(pend == 0) and np.all(nq % Q == 0)
+    nq, hops = scatter_one_site(pooled_state(L), site, mass_q, rmax, shake=1)
+    assert int(nq.sum()) == mass_q and np.all(nq % Q == 0)
     counts = nq // Q
     P, M = displacement_probabilities(rmax, nr=4000, nphi=4096)
     folded = np.zeros((L, L))

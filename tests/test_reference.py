@@ -18,10 +18,11 @@ import numpy as np
 import pytest
 import reference as ref
 import taichi as ti
-from conftest import laplacian_of, put, scatter_all, set_replica, small_params
+from conftest import SCHEDULES, laplacian_of, put, scatter_all, set_replica, small_params
 
+from tiheap import simulation
 from tiheap.kernels import avalanche, flight, observe, rng
-from tiheap.simulation import STEPS_PER_LAUNCH, Simulation
+from tiheap.simulation import Simulation
 
 
 def f32_bits(x) -> int:
@@ -131,11 +132,8 @@ def test_scatter_bitwise_with_wrap(pooled_state):
     rmax = np.exp(gen.uniform(0.0, np.log(500.0), (L, L))).astype(np.float32)
     nb = gen.integers(1, 6, (L, L))
     put(s.nq, nq0.astype(np.int32))
-    put(s.pending, pend.astype(np.int32))
-    put(s.rmax, rmax)
-    put(s.nbounce, nb.astype(np.int32))
     put(s.row_hops, np.zeros(L, np.int32))
-    scatter_all(s, seed, shake)
+    scatter_all(s, seed, shake, pend, rmax, nb - 1)
 
     want = nq0.copy()
     hops = 0
@@ -146,7 +144,6 @@ def test_scatter_bitwise_with_wrap(pooled_state):
                 hops += ref.scatter_site(want, i, j, int(pend[i, j]), rmax[i, j], K)
     np.testing.assert_array_equal(s.nq.to_numpy()[0], want)
     assert int(s.row_hops.to_numpy()[0].sum()) == hops
-    assert np.all(s.pending.to_numpy()[0] == 0)
     assert want.sum() == nq0.sum() + pend.sum()
 
 
@@ -230,7 +227,9 @@ def test_face_flux_bitwise():
 
 
 def _flight_fields(s):
-    return {"nq": s.nq.to_numpy()[0], "h": s.h.to_numpy()[0].view(np.uint32),
+    # Hops of the last step wait in the scatter buffers until the next step.
+    nq = s.nq.to_numpy()[0] + s.inc0.to_numpy()[0] + s.inc1.to_numpy()[0]
+    return {"nq": nq, "h": s.h.to_numpy()[0].view(np.uint32),
             "u": s.u.to_numpy()[0].view(np.uint32), "flying": s.flying.to_numpy()[0] != 0,
             "nbounce": s.nbounce.to_numpy()[0]}
 
@@ -247,15 +246,20 @@ def _assert_same(got, want, where):
                                f"taichi {got[name][tuple(bad[0])]} ref {want[name][tuple(bad[0])]}")
 
 
+@pytest.mark.parametrize("schedule", SCHEDULES)
 @pytest.mark.parametrize("kw", [
     dict(L=16),  # defaults: coupled flight, lift-offs, several bounces
     dict(L=8, gamma=25.0, nu=2.0, dt=0.01, delta=0.6),  # strong coupling, long wrapping hops
 ])
-def test_flight_trajectory_bitwise(kw, pooled_state):
-    """Launch, then every batch of RK4 steps: h, u (float32 bits), flying,
-    quanta and bounce counters identical; then the per-shake counters."""
+def test_flight_trajectory_bitwise(kw, schedule, pooled_state):
+    """Launch, then every launch of RK4 steps of each schedule: h, u (float32
+    bits), flying, quanta and bounce counters identical; then the per-shake
+    counters."""
     p = small_params(**kw)
-    s = pooled_state(p.L)
+    s = pooled_state(p.L, schedule)
+    kernel = {"rows": flight.steps_rows, "replicas": flight.steps_replicas,
+              "sites": flight.steps_sites}[schedule]
+    npairs = 2
     k = 1
     set_replica(s, p)
     observe.init_layer(s)
@@ -263,16 +267,19 @@ def test_flight_trajectory_bitwise(kw, pooled_state):
     flight.launch(s, k, p.xi, p.n0sq, p.n1sq)
     layer.launch(k)
     _assert_same(_flight_fields(s), _ref_fields(layer), "after launch")
-    step = 0
+    step = ended = 0
     while s.flying_count[0] > 0:
         assert step < 20000
-        flight.steps(s, STEPS_PER_LAUNCH, step, p.dt, p.nu, k, p.xi, p.n0sq, p.n1sq)
-        for _ in range(STEPS_PER_LAUNCH):
-            layer.step(step, k)
+        kernel(s, npairs, step, p.dt, p.nu, k, p.xi, p.n0sq, p.n1sq)
+        for _ in range(2 * npairs):
+            if layer.flying.any():
+                layer.step(step, k)
+                ended = step + 1
             step += 1
         _assert_same(_flight_fields(s), _ref_fields(layer), f"after step {step}")
         assert s.flying_count[0] == int(layer.flying.sum())
     st = layer.stats
+    assert s.steps_needed[0] == ended  # the step in which the last site settled, + 1
     assert int(s.row_bounces.to_numpy()[0].sum()) == st.bounces
     assert int(s.row_hops.to_numpy()[0].sum()) == st.hops
     assert f32_bits(s.t_settle[0]) == f32_bits(st.t_settle)
@@ -289,10 +296,22 @@ def test_flight_trajectory_bitwise(kw, pooled_state):
 # ---- avalanche ----------------------------------------------------------------
 
 
+def _sweep_pair(s, p, done: int) -> None:
+    """One avalanche sweep pair of the state's schedule (`done` sweeps so far)."""
+    args = (p.slope_c, p.slope_stop**2, p.beta, p.eta * p.avalanche_dt)
+    if s.schedule == "replicas":
+        avalanche.sweeps_replicas(s, 1, *args)
+    elif s.schedule == "rows":
+        avalanche.sweeps_rows(s, 1, done, *args)
+    else:
+        avalanche.sweep_pair_sites(s, *args)
+
+
+@pytest.mark.parametrize("schedule", SCHEDULES)
 @pytest.mark.parametrize("case", ["rough", "column"])
-def test_avalanche_sweeps_bitwise(case, pooled_state):
+def test_avalanche_sweeps_bitwise(case, schedule, pooled_state):
     """Every sweep pair of the kernel equals two reference sweeps, and the
-    active-face count and sweep counter agree."""
+    active-face count and sweep counter agree, in each schedule."""
     L = 12
     p = small_params(L)
     gen = np.random.default_rng(5)
@@ -301,20 +320,21 @@ def test_avalanche_sweeps_bitwise(case, pooled_state):
     else:
         nq0 = np.full((L, L), ref.Q // 2)
         nq0[4, 7] = 60 * ref.Q + 12345
-    s = pooled_state(L)
+    s = pooled_state(L, schedule)
     s.set_nq(nq0)
     avalanche.reset(s)
     want = nq0.astype(np.int64)
     sweeps = 0
     pairs = 0
     while True:
-        avalanche.sweep_pair(s, p.slope_c, p.slope_stop**2, p.beta, p.eta * p.avalanche_dt)
+        _sweep_pair(s, p, 2 * pairs)
         pairs += 1
         want, act1 = ref.sweep(want, p)
         active_second = ref.count_steep(want, p)
         want, act2 = ref.sweep(want, p)
         sweeps += act1 + act2
-        np.testing.assert_array_equal(s.nq.to_numpy()[0], want, err_msg=f"pair {pairs}")
+        np.testing.assert_array_equal(simulation.current_quanta(s)[0], want,
+                                      err_msg=f"pair {pairs}")
         # The replica is still unrelaxed exactly when the input of the second
         # sweep had a steep face.
         assert s.unrelaxed[None] == (1 if active_second else 0)
@@ -323,6 +343,8 @@ def test_avalanche_sweeps_bitwise(case, pooled_state):
             break
         assert pairs < 100000
     assert sweeps > 10  # a real relaxation happened
+    avalanche.finish(s)
+    np.testing.assert_array_equal(s.nq.to_numpy()[0], want)
     final, nsw = ref.avalanche(nq0, p)
     np.testing.assert_array_equal(final, want)
     assert nsw == sweeps

@@ -19,11 +19,17 @@ from . import backend
 from .errors import SimulationGuardError
 from .params import QUANTA_PER_GRAIN, Params
 
-#: RK4 steps per kernel launch (unrolled); the host checks `flying_count`
-#: after each launch. Steps after the last landing are exact no-ops.
-STEPS_PER_LAUNCH = 8
-#: Avalanche sweep pairs per host convergence check.
-SWEEP_PAIRS_PER_CHECK = 4
+#: RK4 steps per kernel launch of each flight schedule (kernels/flight.py);
+#: the host checks `flying_total` after each launch. Steps after the last
+#: landing are exact no-ops, so this changes only speed.
+STEPS_PER_LAUNCH = {"rows": 4, "replicas": 64, "sites": 8}
+#: Below this many sites per CPU thread the whole flight of a replica runs as
+#: one task ("replicas"): the fixed cost of a parallel pass (~50-70 us here)
+#: is then more than the work it would split.
+SERIAL_SITES_PER_THREAD = 1 << 16
+#: Avalanche sweep pairs per host convergence check, per schedule (a
+#: "replicas" task sweeps until its replica relaxes or the pairs run out).
+SWEEP_PAIRS_PER_CHECK = {"rows": 4, "replicas": 256, "sites": 4}
 
 
 @dataclass(frozen=True)
@@ -81,29 +87,38 @@ class Callback:
         return k % self.every == 0 or k == last
 
 
-def relax(state, params: Params, pairs_per_check: int = SWEEP_PAIRS_PER_CHECK,
+def relax(state, params: Params, pairs_per_check: int | None = None,
           on_pair=None, shake: int | None = None) -> np.ndarray:
     """Avalanche relaxation of every replica of `state` until each face slope
     is within the cutoff; returns the sweeps that changed something, per replica.
 
-    Convergence is read back every `pairs_per_check` sweep pairs; sweeps after
-    convergence are exact no-ops, so the result does not depend on it.
-    `on_pair(state)`, if given, is called after every sweep pair.
+    Convergence is read back every `pairs_per_check` sweep pairs (default: the
+    schedule's); sweeps after convergence are exact no-ops, so the result does
+    not depend on it. `on_pair(quanta)`, if given, is called after every sweep
+    pair with the current (R, L, L) density quanta.
     """
     from .kernels import avalanche
 
     p = params
+    schedule = flight_schedule(state)
+    per_check = pairs_per_check or SWEEP_PAIRS_PER_CHECK[schedule]
+    per_launch = 1 if on_pair is not None or schedule == "sites" else per_check
+    args = (p.slope_c, p.slope_stop**2, p.beta, p.eta * p.avalanche_dt)
     avalanche.reset(state)
-    stop2 = p.slope_stop**2
-    edt = p.eta * p.avalanche_dt
     sweeps = 0
     while True:
-        for _ in range(pairs_per_check):
-            avalanche.sweep_pair(state, p.slope_c, stop2, p.beta, edt)
+        for _ in range(per_check // per_launch):
+            if schedule == "replicas":
+                avalanche.sweeps_replicas(state, per_launch, *args)
+            elif schedule == "rows":
+                avalanche.sweeps_rows(state, per_launch, sweeps, *args)
+            else:
+                avalanche.sweep_pair_sites(state, *args)
+            sweeps += 2 * per_launch
             if on_pair is not None:
-                on_pair(state)
-        sweeps += 2 * pairs_per_check
+                on_pair(current_quanta(state))
         if state.unrelaxed[None] == 0:
+            avalanche.finish(state)
             return state.sweeps.to_numpy().astype(np.int64)
         if sweeps >= p.max_sweeps:
             # A replica still unrelaxed has changed in every sweep so far.
@@ -113,6 +128,16 @@ def relax(state, params: Params, pairs_per_check: int = SWEEP_PAIRS_PER_CHECK,
                 f"{where}{_which(state, unrelaxed)}avalanche not converged after {sweeps} "
                 f"sweeps (max_sweeps); steepest slopes remain above the cutoff",
                 replica=_first(unrelaxed))
+
+
+def current_quanta(state) -> np.ndarray:
+    """The density quanta (R, L, L) during an avalanche: a replica that relaxed with
+    its result in the second buffer has it there until `avalanche.finish`."""
+    nq = state.nq.to_numpy()
+    in2 = state.final_in_nq2.to_numpy() != 0
+    if in2.any():
+        nq[in2] = state.nq2.to_numpy()[in2]
+    return nq
 
 
 def _which(state, mask: np.ndarray) -> str:
@@ -143,6 +168,10 @@ def advance(state, p: Params, k: int, lap=None) -> np.ndarray:
     t_launch = lap("launch", t0)
     step = 0
     max_steps = math.ceil(p.max_flight_time / p.dt)
+    schedule = flight_schedule(state)
+    per_launch = STEPS_PER_LAUNCH[schedule]
+    kernel = {"rows": flight.steps_rows, "replicas": flight.steps_replicas,
+              "sites": flight.steps_sites}[schedule]
     while state.flying_total[None] > 0:
         if step >= max_steps:
             flying = state.flying_count.to_numpy() > 0
@@ -150,13 +179,30 @@ def advance(state, p: Params, k: int, lap=None) -> np.ndarray:
                 f"shake {k}: {_which(state, flying)}flight still going after "
                 f"t = {step * p.dt:g} U0/g (max_flight_time); nu or gamma may be too large",
                 replica=_first(flying))
-        flight.steps(state, STEPS_PER_LAUNCH, step, p.dt, p.nu, k, p.xi, p.n0sq, p.n1sq)
-        step += STEPS_PER_LAUNCH
+        kernel(state, per_launch // 2, step, p.dt, p.nu, k, p.xi, p.n0sq, p.n1sq)
+        step += per_launch
+    flight.land_hops(state)
     steps_taken = state.steps_needed.to_numpy().astype(np.int64)
     t_flight = lap("flight", t_launch)
     relax(state, p, shake=k)
     lap("avalanche", t_flight)
     return steps_taken
+
+
+def flight_schedule(state) -> str:
+    """How the flight's steps are cut into tasks (kernels/flight.py): "sites" on a
+    GPU; on a CPU "replicas" (a replica per task, all its steps in it) when each
+    thread has few sites or at least one whole replica to itself, else "rows"
+    (row blocks, a pass per step). All give the same bits; `state.schedule`
+    overrides the choice."""
+    if getattr(state, "schedule", None):
+        return state.schedule
+    if state.site_parallel:
+        return "sites"
+    threads = (backend.current().threads if backend.current() else None) or 1
+    if state.R >= threads or state.R * state.L**2 <= threads * SERIAL_SITES_PER_THREAD:
+        return "replicas"
+    return "rows"
 
 
 def mass_quanta(state) -> np.ndarray:
@@ -234,7 +280,8 @@ class PooledLattices:
         self.arch = backend.current() or backend.init("cpu")
         from . import state as _state  # imported here: needs Taichi initialised
 
-        self.state = _state.acquire(params[0].L, len(params))
+        self.state = _state.acquire(params[0].L, len(params),
+                                     site_parallel=not self.arch.is_cpu)
         # Hand the fields back for reuse when this object is closed or dropped.
         self._finalizer = weakref.finalize(self, _state.release, self.state)
         self.state.set_replicas([p.seed for p in params], [p.gamma for p in params],

@@ -22,26 +22,54 @@ from .params import QUANTA_PER_GRAIN
 class State:
     """Fields of R periodic L x L lattices. Kernels receive it as a template."""
 
-    def __init__(self, L: int, R: int = 1) -> None:
+    def __init__(self, L: int, R: int = 1, site_parallel: bool = False,
+                 blocks: int | None = None) -> None:
         self.L = L
         self.R = R
         shape = (R, L, L)
-        # Physical state.
+        # Physical state: buffer 0 holds it between launches; an RK4 step reads
+        # one buffer and writes the other (kernels/flight.py).
         self.nq = ti.field(ti.i32, shape)  # density in quanta
         self.h = ti.field(ti.f32, shape)  # height above the plate
         self.u = ti.field(ti.f32, shape)  # vertical velocity
         self.flying = ti.field(ti.i8, shape)  # 1 in flight, 0 resting on the plate
+        self.h_alt = ti.field(ti.f32, shape)
+        self.u_alt = ti.field(ti.f32, shape)
+        self.flying_alt = ti.field(ti.i8, shape)
         # Per-shake bookkeeping.
         self.nbounce = ti.field(ti.i32, shape)  # bounces of this site this shake (RNG key)
-        self.pending = ti.field(ti.i32, shape)  # quanta waiting to be redistributed
-        self.rmax = ti.field(ti.f32, shape)  # hop range of the pending redistribution
-        # Work space: RK stage velocities and accumulators; avalanche buffer.
-        self.ua = ti.field(ti.f32, shape)
-        self.ub = ti.field(ti.f32, shape)
-        self.acc_u = ti.field(ti.f32, shape)
-        self.acc_h = ti.field(ti.f32, shape)
+        self.inc0 = ti.field(ti.i32, shape)  # hops of even steps, not yet in nq
+        self.inc1 = ti.field(ti.i32, shape)  # hops of odd steps and of the launch
+        # Work space: the avalanche's second buffer, the last good density.
         self.nq2 = ti.field(ti.i32, shape)
         self.nq_prev = ti.field(ti.i32, shape)  # density after the last good shake
+        # The CPU flight pipelines rows through small ring buffers, per row block
+        # (padded rows for the stencils); the GPU flight needs whole stage fields.
+        nb = self.blocks = blocks or row_blocks(L)
+        self.schedule: str | None = None  # set to force a schedule (tests, benchmarks)
+        self.ring_u = ti.field(ti.f32, (R, nb, 8, L + 2))
+        self.ring_s1 = ti.field(ti.f32, (R, nb, 4, L + 2))
+        self.ring_s2 = ti.field(ti.f32, (R, nb, 4, L + 2))
+        self.ring_s3 = ti.field(ti.f32, (R, nb, 4, L + 2))
+        self.ring_au = ti.field(ti.f32, (R, nb, 4, L))
+        self.ring_ah = ti.field(ti.f32, (R, nb, 4, L))
+        self.ring_fly = ti.field(ti.i32, (R, nb, 4, L))
+        self.block_flying = ti.field(ti.i32, (R, nb))
+        # The CPU avalanche's rows: quanta and densities of three rows (padded),
+        # x-face fluxes of two rows, y-face fluxes of one; steep flags per block
+        # for the last two sweeps.
+        self.av_q = ti.field(ti.i32, (R, nb, 4, L + 2))
+        self.av_n = ti.field(ti.f32, (R, nb, 4, L + 2))
+        self.av_fx = ti.field(ti.i32, (R, nb, 2, L))
+        self.av_fy = ti.field(ti.i32, (R, nb, L + 2))
+        self.av_steep = ti.field(ti.i32, (R, 2, nb))
+        self.site_parallel = site_parallel
+        if site_parallel:
+            self.ua = ti.field(ti.f32, shape)
+            self.ub = ti.field(ti.f32, shape)
+            self.acc_u = ti.field(ti.f32, shape)
+            self.acc_h = ti.field(ti.f32, shape)
+            self.stage_fly = ti.field(ti.i8, shape)
         # Per-row counters: each stays far below 2^31 even at L = 46340, and
         # summing rows on the host in int64 never overflows.
         rows = (R, L)
@@ -65,6 +93,7 @@ class State:
         self.active = ti.field(ti.i32, R)  # 1 if a face is steeper than the stop slope
         self.relaxed = ti.field(ti.i32, R)  # 1 once a sweep found no steep face
         self.sweeps = ti.field(ti.i32, R)  # avalanche sweeps done this shake
+        self.final_in_nq2 = ti.field(ti.i32, R)  # 1: relaxed with its result in nq2
         # Batch totals the host polls (one scalar read per check, not R).
         self.flying_total = ti.field(ti.i32, ())
         self.unrelaxed = ti.field(ti.i32, ())
@@ -105,19 +134,27 @@ class State:
         self.nq.from_numpy(nq.astype(np.int32))
 
 
+def row_blocks(L: int) -> int:
+    """Row blocks of the CPU flight: about 64 rows each (the three halo rows a
+    block recomputes then cost ~5%), at most 256."""
+    return max(1, min(256, L // 64))
+
+
 # Taichi compiles a kernel once per distinct set of fields it is given, so a
 # fresh State per run would recompile everything (seconds). Runs in one
 # process (tests, sweep workers) therefore reuse released States of the same
 # shape.
-_pool: dict[tuple[int, int], list[State]] = {}
+_pool: dict[tuple, list[State]] = {}
 
 
-def acquire(L: int, R: int = 1) -> State:
+def acquire(L: int, R: int = 1, site_parallel: bool = False, blocks: int | None = None) -> State:
     """A State for R replicas of an L x L lattice: a released one if there is one."""
-    free = _pool.get((L, R))
-    return free.pop() if free else State(L, R)
+    free = _pool.get((L, R, site_parallel, blocks or row_blocks(L)))
+    return free.pop() if free else State(L, R, site_parallel, blocks)
 
 
 def release(state: State) -> None:
     """Give a State back for reuse; its contents are overwritten by the next user."""
-    _pool.setdefault((state.L, state.R), []).append(state)
+    state.schedule = None
+    key = (state.L, state.R, state.site_parallel, state.blocks)
+    _pool.setdefault(key, []).append(state)

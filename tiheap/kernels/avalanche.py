@@ -147,13 +147,197 @@ def reset(s: ti.template()):
         s.sweeps[r] = 0
         s.active[r] = 0
         s.relaxed[r] = 0
+        s.final_in_nq2[r] = 0
     s.unrelaxed[None] = s.seed.shape[0]
 
 
 @ti.kernel
-def sweep_pair(s: ti.template(), sc: ti.f32, stop2: ti.f32, beta: ti.f32, edt: ti.f32):
-    """Two Jacobi sweeps, nq -> nq2 -> nq; `unrelaxed` then counts the replicas
-    that still had a steep face in the input of the second sweep."""
+def finish(s: ti.template()):
+    """A replica that relaxed with its last state in the second buffer gets it back
+    in nq (once per shake)."""
+    for r, i, j in s.nq:
+        if s.final_in_nq2[r] != 0:
+            s.nq[r, i, j] = s.nq2[r, i, j]
+    for r in s.seed:
+        s.final_in_nq2[r] = 0
+
+
+# ---- row pipeline (CPU schedules) ------------------------------------------------------
+#
+# A sweep goes down the rows of a block once, keeping the quanta and densities
+# of rows t-1..t+1 in padded ring rows and the x-face fluxes of rows t-1 and t:
+# every face is computed once, with straight-line (select, not branch) code that
+# LLVM vectorises. The sweep computes its output while it looks for a steep face
+# in its input; if there was none the output is discarded (the input is the
+# result), which is the rule above, in one pass instead of two.
+
+
+@ti.func
+def face_flux(dq: ti.i32, s2: ti.f32, sc: ti.f32, sc2: ti.f32, beta: ti.f32,
+              edt: ti.f32) -> ti.i32:
+    """_face_quanta without branches: the same operations on steep faces, 0 elsewhere."""
+    steep = s2 > sc2
+    s2s = ti.select(steep, s2, 1.0)
+    c = ti.min(edt * (beta * s2s - 1.0), 0.25 * (1.0 - sc / ti.sqrt(s2s)))
+    q = ti.cast(c * ti.cast(ti.abs(dq), ti.f32), ti.i32)
+    q = ti.select(dq < 0, -q, q)
+    return ti.select(steep, q, 0)
+
+
+@ti.func
+def _load(s: ti.template(), src: ti.template(), r: ti.i32, b: ti.i32, t: ti.i32):
+    L = ti.static(src.shape[1])
+    g = ti.select(t < 0, t + L, ti.select(t >= L, t - L, t))
+    sl = t & 3
+    for j in range(L):
+        q = src[r, g, j]
+        s.av_q[r, b, sl, j + 1] = q
+        s.av_n[r, b, sl, j + 1] = ti.cast(q, ti.f32) * INV_Q
+    for e in ti.static(range(2)):  # periodic ghost cells
+        c, f = ti.static((0, L) if e == 0 else (L + 1, 1))
+        s.av_q[r, b, sl, c] = s.av_q[r, b, sl, f]
+        s.av_n[r, b, sl, c] = s.av_n[r, b, sl, f]
+
+
+@ti.func
+def _x_faces(s: ti.template(), r: ti.i32, b: ti.i32, t: ti.i32, sc: ti.f32, sc2: ti.f32,
+             stop2: ti.f32, beta: ti.f32, edt: ti.f32) -> ti.i32:
+    """Fluxes of the faces between rows t and t+1 (into row t); 1 if one is steep."""
+    L = ti.static(s.nq.shape[1])
+    a, c = t & 3, (t + 1) & 3
+    N = ti.static(s.av_n)
+    steep = 0
+    for j in range(L):
+        g = N[r, b, c, j + 1] - N[r, b, a, j + 1]
+        gt = ((N[r, b, a, j + 2] - N[r, b, a, j]) + (N[r, b, c, j + 2] - N[r, b, c, j])) * 0.25
+        s2 = g * g + gt * gt
+        dq = s.av_q[r, b, c, j + 1] - s.av_q[r, b, a, j + 1]
+        s.av_fx[r, b, t & 1, j] = face_flux(dq, s2, sc, sc2, beta, edt)
+        steep |= ti.select(s2 > stop2, 1, 0)
+    return steep
+
+
+@ti.func
+def _y_faces(s: ti.template(), r: ti.i32, b: ti.i32, t: ti.i32, sc: ti.f32, sc2: ti.f32,
+             stop2: ti.f32, beta: ti.f32, edt: ti.f32) -> ti.i32:
+    """Fluxes of the faces between columns j and j+1 of row t (into column j)."""
+    L = ti.static(s.nq.shape[1])
+    a, up, dn = t & 3, (t - 1) & 3, (t + 1) & 3
+    N = ti.static(s.av_n)
+    steep = 0
+    for j in range(L):
+        g = N[r, b, a, j + 2] - N[r, b, a, j + 1]
+        gt = ((N[r, b, dn, j + 1] - N[r, b, up, j + 1])
+              + (N[r, b, dn, j + 2] - N[r, b, up, j + 2])) * 0.25
+        s2 = g * g + gt * gt
+        dq = s.av_q[r, b, a, j + 2] - s.av_q[r, b, a, j + 1]
+        s.av_fy[r, b, j + 1] = face_flux(dq, s2, sc, sc2, beta, edt)
+        steep |= ti.select(s2 > stop2, 1, 0)
+    s.av_fy[r, b, 0] = s.av_fy[r, b, L]
+    return steep
+
+
+@ti.func
+def _sweep_rows(s: ti.template(), src: ti.template(), dst: ti.template(), r: ti.i32,
+                b: ti.i32, i0: ti.i32, i1: ti.i32, sc: ti.f32, stop2: ti.f32,
+                beta: ti.f32, edt: ti.f32) -> ti.i32:
+    """One sweep src -> dst of rows i0..i1-1 of replica r (ring buffers of block b);
+    returns 1 if a face the block looked at was steeper than the stop slope."""
+    L = ti.static(s.nq.shape[1])
+    # A local, not a kernel-level variable: those live in memory the loops
+    # would reload every iteration (and then LLVM does not vectorise them).
+    sc2 = sc * sc
+    _load(s, src, r, b, i0 - 1)
+    _load(s, src, r, b, i0)
+    steep = _x_faces(s, r, b, i0 - 1, sc, sc2, stop2, beta, edt)
+    for t in range(i0, i1):
+        _load(s, src, r, b, t + 1)
+        steep |= _y_faces(s, r, b, t, sc, sc2, stop2, beta, edt)
+        steep |= _x_faces(s, r, b, t, sc, sc2, stop2, beta, edt)
+        a, now, before = t & 3, t & 1, (t - 1) & 1
+        for j in range(L):
+            dst[r, t, j] = (s.av_q[r, b, a, j + 1]
+                            + (s.av_fx[r, b, now, j] - s.av_fx[r, b, before, j])
+                            + (s.av_fy[r, b, j + 1] - s.av_fy[r, b, j]))
+    return steep
+
+
+@ti.kernel
+def sweeps_replicas(s: ti.template(), npairs: ti.i32, sc: ti.f32, stop2: ti.f32,
+                    beta: ti.f32, edt: ti.f32):
+    """Up to 2 npairs sweeps of each unrelaxed replica, each replica one task that
+    sweeps its whole lattice until it relaxes (no hand-off between sweeps)."""
+    L = ti.static(s.nq.shape[1])
+    ti.loop_config(block_dim=1)
+    for r in range(s.seed.shape[0]):
+        p = 0
+        while p < npairs and s.relaxed[r] == 0:
+            if _sweep_rows(s, s.nq, s.nq2, r, 0, 0, L, sc, stop2, beta, edt) == 0:
+                s.relaxed[r] = 1  # nq was relaxed; nq2 is discarded
+            else:
+                s.sweeps[r] += 1
+                if _sweep_rows(s, s.nq2, s.nq, r, 0, 0, L, sc, stop2, beta, edt) == 0:
+                    s.relaxed[r] = 1
+                    s.final_in_nq2[r] = 1
+                else:
+                    s.sweeps[r] += 1
+            p += 1
+    for _ in range(1):
+        s.unrelaxed[None] = 0
+        for r in range(s.seed.shape[0]):
+            s.unrelaxed[None] += 1 - s.relaxed[r]
+
+
+@ti.func
+def _steep_before(s: ti.template(), r: ti.i32, parity: ti.i32) -> ti.i32:
+    """1 if some block of replica r saw a steep face in the last sweep of this parity."""
+    c = 0
+    for b in range(s.av_steep.shape[2]):
+        c |= s.av_steep[r, parity, b]
+    return c
+
+
+@ti.kernel
+def sweeps_rows(s: ti.template(), npairs: ti.template(), sweep0: ti.i32, sc: ti.f32,
+                stop2: ti.f32, beta: ti.f32, edt: ti.f32):
+    """2 npairs sweeps from sweep number `sweep0` (even), one pass each: every
+    (replica, row block) is a task. A sweep learns from the blocks' flags of the
+    sweep before whether its replica had relaxed there."""
+    L = ti.static(s.nq.shape[1])
+    nb = ti.static(s.av_steep.shape[2])
+    for k in ti.static(range(2 * npairs)):
+        src, dst = ti.static((s.nq, s.nq2) if k % 2 == 0 else (s.nq2, s.nq))
+        ti.loop_config(block_dim=1)
+        for r, b in ti.ndrange(s.seed.shape[0], nb):
+            if s.relaxed[r] == 0:
+                n = sweep0 + k
+                if n > 0 and _steep_before(s, r, 1 - k % 2) == 0:
+                    # Sweep n - 1 found no steep face: its input, this sweep's
+                    # output buffer, is the result. (Every block writes the same.)
+                    s.relaxed[r] = 1
+                    s.sweeps[r] = n - 1
+                    s.final_in_nq2[r] = 1 if k % 2 == 0 else 0
+                else:
+                    s.av_steep[r, k % 2, b] = _sweep_rows(
+                        s, src, dst, r, b, b * L // nb, (b + 1) * L // nb, sc, stop2, beta, edt)
+    for _ in range(1):  # one task: the last sweep's flags, and the count
+        s.unrelaxed[None] = 0
+        for r in range(s.seed.shape[0]):
+            if s.relaxed[r] == 0:
+                n = sweep0 + 2 * npairs
+                if _steep_before(s, r, 1) == 0:
+                    s.relaxed[r] = 1
+                    s.sweeps[r] = n - 1
+                    s.final_in_nq2[r] = 1
+                else:
+                    s.sweeps[r] = n
+                    s.unrelaxed[None] += 1
+
+@ti.kernel
+def sweep_pair_sites(s: ti.template(), sc: ti.f32, stop2: ti.f32, beta: ti.f32, edt: ti.f32):
+    """Two Jacobi sweeps, nq -> nq2 -> nq, one thread per site (GPU schedule);
+    `unrelaxed` then counts the replicas that still had a steep face in the
+    input of the second sweep."""
     sc2 = sc * sc
     _sweep(s, s.nq, s.nq2, sc, sc2, stop2, beta, edt)
     _sweep(s, s.nq2, s.nq, sc, sc2, stop2, beta, edt)

@@ -6,12 +6,33 @@ and enter the flight only when the coupling pulls them up (du/dt > 0 at the
 start of a step). A flying site whose step ends below the plate landed in
 that step: the landing instant is the root of the cubic Hermite interpolant
 of h (exact for a ballistic arc), the landing speed is interpolated linearly
-(also exact for a ballistic arc), and the site bounces there (hop.bounce).
+(also exact for a ballistic arc), and the site bounces there (hop.rebound).
 
-`steps` advances `nsteps` RK4 steps in one kernel launch (unrolled at compile
-time) for every replica of the State. A step in which nothing flies changes
-nothing, so the result does not depend on how often the host checks
-`flying_total`, nor on which other replicas share the launch.
+One RK4 step reads (u, h, flying) from one buffer and writes the other, so a
+step never reads what it writes and its sites can be computed in any order
+or split among threads. Its bounces scatter into one of two scatter buffers
+while the step folds the other (the previous step's hops) into the density,
+site by site, before any bounce of the site reads it (see hop.py).
+
+How the steps are cut into work is a schedule; every schedule does the same
+float32 operations per site, so all give the same bits:
+
+* `steps_rows` (CPU): a step is one pass. The lattice is cut into blocks of
+  rows, one task each; a task runs the four RK4 stages down its rows as a
+  pipeline (stage s of row t needs stage s-1 of rows t-1..t+1), keeping the
+  stage rows in small ring buffers that stay in cache, and recomputes the
+  three halo rows it needs from its neighbours. The inner loops over a row
+  are straight-line float arithmetic on contiguous, padded rows: the code
+  LLVM vectorises. Landers (a few per row) are handled after the row.
+* `steps_replicas` (CPU, small lattices or many replicas): each replica is
+  one task that runs every step of the launch itself (the whole lattice as
+  one block), so a step costs no thread hand-off at all.
+* `steps_sites` (GPU): one thread per site, four passes per step.
+
+Steps are launched in pairs, so the state is back in buffer 0 (`u`, `h`,
+`flying`) after every launch. A step in which nothing flies changes nothing,
+so the result does not depend on how often the host checks `flying_total`,
+nor on which other replicas share the launch.
 """
 
 import taichi as ti
@@ -22,48 +43,24 @@ from .lattice import laplacian
 BISECTIONS = 40  # root of the landing cubic to f32 resolution
 
 
-@ti.kernel
-def launch(s: ti.template(), shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
-    """Every replica's layer hits the resting plate with its speed gamma and
-    rebounds (first bounce)."""
-    for r in s.seed:
-        s.t_settle[r] = 0.0
-        s.steps_needed[r] = 0
-        s.rmax_max[r] = 0.0
-    for r, i in s.row_bounces:
-        s.row_bounces[r, i] = 0
-        s.row_hops[r, i] = 0
-    for r, i, j in s.nq:
-        s.nbounce[r, i, j] = 0
-        s.pending[r, i, j] = 0
-        hop.bounce(s, r, i, j, s.gamma[r], 0.0, 0.0, -1, xi, n0sq, n1sq)
-    for r, i, j in s.nq:
-        hop.scatter_site(s, r, i, j, shake)
-    _count_flying(s)
+def buffers(s, parity: int):
+    """(u, h, flying) of buffer 0 or 1 (Python side: resolved at compile time)."""
+    return (s.u, s.h, s.flying) if parity == 0 else (s.u_alt, s.h_alt, s.flying_alt)
+
+
+def scatter_buffer(s, parity: int):
+    """The scatter buffer filled by the bounces of a step of this parity (the launch
+    counts as step -1, parity 1); a step folds the other one."""
+    return s.inc0 if parity == 0 else s.inc1
+
+
+# ---- per-site arithmetic shared by every schedule ----------------------------------------
 
 
 @ti.func
-def _count_flying(s: ti.template()):
-    """flying_count per replica, their total, and which replicas are busy.
-
-    Rows are counted serially and then summed, so no two threads ever add to
-    the same counter (per-replica atomics would contend on every site)."""
-    L = s.nq.shape[1]
-    for r, i in s.row_flying:
-        c = 0
-        for j in range(L):
-            if s.flying[r, i, j] != 0:
-                c += 1
-        s.row_flying[r, i] = c
-    for _ in range(1):  # one task (each top-level statement would be a pass)
-        s.flying_total[None] = 0
-        for r in range(s.seed.shape[0]):
-            c = 0
-            for i in range(L):
-                c += s.row_flying[r, i]
-            s.flying_count[r] = c
-            s.busy[r] = 1 if c > 0 else 0
-            s.flying_total[None] += c
+def lap5(c: ti.f32, ip: ti.f32, im: ti.f32, jp: ti.f32, jm: ti.f32) -> ti.f32:
+    """The 5-point Laplacian in the documented summation order (lattice.laplacian)."""
+    return (((ip + im) + jp) + jm) - 4.0 * c
 
 
 @ti.func
@@ -90,73 +87,338 @@ def _land_fraction(h0: ti.f32, m0: ti.f32, h1: ti.f32, m1: ti.f32) -> ti.f32:
 
 
 @ti.func
-def _middle_stage(s: ti.template(), src: ti.template(), dst: ti.template(), r: ti.i32,
-                  i: ti.i32, j: ti.i32, nu: ti.f32, c: ti.f32):
-    """RK4 stage 2 or 3 at one site: k = nu Lap(src) - 1 joins the accumulators
-    with weight 2, and the next stage velocity is u + c k (0 on the plate)."""
-    k = nu * laplacian(src, r, i, j) - 1.0
-    s.acc_u[r, i, j] += 2.0 * k
-    s.acc_h[r, i, j] += 2.0 * src[r, i, j]
-    dst[r, i, j] = ti.select(s.flying[r, i, j] != 0, s.u[r, i, j] + c * k, 0.0)
+def _land(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, u0: ti.f32, h0: ti.f32,
+          step: ti.i32, dt: ti.f32, shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32,
+          uo: ti.template(), ho: ti.template(), fo: ti.template(),
+          target: ti.template()) -> ti.i32:
+    """Site (i, j) went from (u0, h0) to the (u1, h1 < 0) now in `uo`, `ho`: it
+    landed in this step. Bounce it; returns 1 if it flies on."""
+    u1 = uo[r, i, j]
+    h1 = ho[r, i, j]
+    th = _land_fraction(h0, dt * u0, h1, dt * u1)
+    u_land = u0 + th * (u1 - u0)
+    t_event = (ti.cast(step, ti.f32) + th) * dt
+    return hop.rebound(s, r, i, j, ti.abs(u_land), (1.0 - th) * dt, t_event, step, shake,
+                       xi, n0sq, n1sq, uo, ho, fo, target)
+
+
+@ti.func
+def _fold(s: ti.template(), fold: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32):
+    """Move the previous step's hops into site (i, j) (before it can bounce)."""
+    s.nq[r, i, j] = s.nq[r, i, j] + fold[r, i, j]  # only this site's owner writes it
+    fold[r, i, j] = 0
 
 
 @ti.kernel
-def steps(s: ti.template(), nsteps: ti.template(), step0: ti.i32, dt: ti.f32, nu: ti.f32,
-          shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
-    """Advance `nsteps` RK4 steps starting at step index `step0` (t = step0 dt).
+def launch(s: ti.template(), shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+    """Every replica's layer hits the resting plate with its speed gamma and
+    rebounds (first bounce); its hops go to the parity-1 scatter buffer."""
+    for r in s.seed:
+        s.t_settle[r] = 0.0
+        s.steps_needed[r] = 0
+        s.rmax_max[r] = 0.0
+    for r, i in s.row_bounces:
+        s.row_bounces[r, i] = 0
+        s.row_hops[r, i] = 0
+    for r, i, j in s.nq:
+        s.nbounce[r, i, j] = 0
+        hop.rebound(s, r, i, j, s.gamma[r], 0.0, 0.0, -1, shake, xi, n0sq, n1sq,
+                    s.u, s.h, s.flying, s.inc1)
+    count_flying(s)
 
-    Replicas in which nothing flew at the start are skipped: their steps would
-    be exact no-ops. The stages compute every site of a busy replica and mask
-    the result (a select, not a branch: the flying pattern is random, so a
-    branch mispredicts); the accumulators of resting sites hold finite values
-    that nothing reads. Mass set aside by the bounces of one step is scattered
-    in the first pass of the next (nothing in between reads the density), and
-    once more after the last step.
-    """
+
+@ti.kernel
+def land_hops(s: ti.template()):
+    """After the flight: the hops still in the scatter buffers join the density."""
+    for r, i, j in s.nq:
+        s.nq[r, i, j] += s.inc0[r, i, j] + s.inc1[r, i, j]
+        s.inc0[r, i, j] = 0
+        s.inc1[r, i, j] = 0
+
+
+@ti.func
+def count_flying(s: ti.template()):
+    """flying_count per replica, their total, and which replicas are busy.
+
+    Rows are counted serially and then summed, so no two threads ever add to
+    the same counter (per-replica atomics would contend on every site)."""
+    L = s.nq.shape[1]
+    for r, i in s.row_flying:
+        c = 0
+        for j in range(L):
+            if s.flying[r, i, j] != 0:
+                c += 1
+        s.row_flying[r, i] = c
+    for _ in range(1):  # one task (each top-level statement would be a pass)
+        s.flying_total[None] = 0
+        for r in range(s.seed.shape[0]):
+            c = 0
+            for i in range(L):
+                c += s.row_flying[r, i]
+            s.flying_count[r] = c
+            s.busy[r] = 1 if c > 0 else 0
+            s.flying_total[None] += c
+
+
+# ---- row pipeline (CPU schedules) -------------------------------------------------------
+
+
+@ti.func
+def _wrap(t: ti.i32, L: ti.template()) -> ti.i32:
+    """Lattice row of pipeline row t, for t in [-L, 2L)."""
+    return ti.select(t < 0, t + L, ti.select(t >= L, t - L, t))
+
+
+@ti.func
+def _pad(buf: ti.template(), r: ti.i32, b: ti.i32, sl: ti.i32, L: ti.template()):
+    """Periodic ghost cells of a padded ring row (entries 1..L hold j = 0..L-1)."""
+    buf[r, b, sl, 0] = buf[r, b, sl, L]
+    buf[r, b, sl, L + 1] = buf[r, b, sl, 1]
+
+
+@ti.func
+def _load_u(s: ti.template(), ui: ti.template(), r: ti.i32, b: ti.i32, t: ti.i32):
+    L = ti.static(s.nq.shape[1])
+    g = _wrap(t, L)
+    sl = t & 7
+    for j in range(L):
+        s.ring_u[r, b, sl, j + 1] = ui[r, g, j]
+    _pad(s.ring_u, r, b, sl, L)
+
+
+@ti.func
+def _stage1(s: ti.template(), fi: ti.template(), r: ti.i32, b: ti.i32, t: ti.i32, nu: ti.f32,
+            half: ti.f32):
+    """k1, lift-off, and the stage-2 velocity of pipeline row t."""
+    L = ti.static(s.nq.shape[1])
+    g = _wrap(t, L)
+    sl = t & 3
+    c, n, so = t & 7, (t - 1) & 7, (t + 1) & 7
+    U = ti.static(s.ring_u)
+    for j in range(L):
+        uc = U[r, b, c, j + 1]
+        k1 = nu * lap5(uc, U[r, b, so, j + 1], U[r, b, n, j + 1], U[r, b, c, j + 2],
+                       U[r, b, c, j]) - 1.0
+        fl = ti.select(fi[r, g, j] != 0, 1, ti.select(k1 > 0.0, 1, 0))
+        s.ring_fly[r, b, sl, j] = fl
+        s.ring_au[r, b, sl, j] = k1
+        s.ring_ah[r, b, sl, j] = uc
+        s.ring_s1[r, b, sl, j + 1] = ti.select(fl != 0, uc + half * k1, 0.0)
+    _pad(s.ring_s1, r, b, sl, L)
+
+
+@ti.func
+def _stage_mid(s: ti.template(), src: ti.template(), dst: ti.template(), r: ti.i32, b: ti.i32,
+               t: ti.i32, nu: ti.f32, c: ti.f32):
+    """RK4 stage 2 or 3 of pipeline row t: k = nu Lap(src) - 1 joins the
+    accumulators with weight 2; the next stage velocity is u + c k (0 on the plate)."""
+    L = ti.static(s.nq.shape[1])
+    sl = t & 3
+    up, dn = (t - 1) & 3, (t + 1) & 3
+    uc = t & 7
+    for j in range(L):
+        a = src[r, b, sl, j + 1]
+        k = nu * lap5(a, src[r, b, dn, j + 1], src[r, b, up, j + 1], src[r, b, sl, j + 2],
+                      src[r, b, sl, j]) - 1.0
+        # Plain read and write: `+=` on a field would be an atomic add.
+        s.ring_au[r, b, sl, j] = s.ring_au[r, b, sl, j] + 2.0 * k
+        s.ring_ah[r, b, sl, j] = s.ring_ah[r, b, sl, j] + 2.0 * a
+        dst[r, b, sl, j + 1] = ti.select(s.ring_fly[r, b, sl, j] != 0,
+                                         s.ring_u[r, b, uc, j + 1] + c * k, 0.0)
+    _pad(dst, r, b, sl, L)
+
+
+@ti.func
+def _stage4(s: ti.template(), hi: ti.template(), uo: ti.template(), ho: ti.template(),
+            fo: ti.template(), fold: ti.template(), r: ti.i32, b: ti.i32, t: ti.i32, nu: ti.f32,
+            sixth: ti.f32) -> ti.math.ivec2:
+    """Stage 4 and the update of (owned) row t, and the previous step's hops folded
+    into its density; returns (sites flying, sites landed) in the row."""
+    L = ti.static(s.nq.shape[1])
+    sl = t & 3
+    up, dn = (t - 1) & 3, (t + 1) & 3
+    uc = t & 7
+    S = ti.static(s.ring_s3)
+    flying = 0
+    landed = 0
+    for j in range(L):
+        a = S[r, b, sl, j + 1]
+        k4 = nu * lap5(a, S[r, b, dn, j + 1], S[r, b, up, j + 1], S[r, b, sl, j + 2],
+                       S[r, b, sl, j]) - 1.0
+        u0 = s.ring_u[r, b, uc, j + 1]
+        h0 = hi[r, t, j]
+        u1 = u0 + sixth * (s.ring_au[r, b, sl, j] + k4)
+        h1 = h0 + sixth * (s.ring_ah[r, b, sl, j] + a)
+        fl = s.ring_fly[r, b, sl, j]
+        uo[r, t, j] = ti.select(fl != 0, u1, u0)
+        ho[r, t, j] = ti.select(fl != 0, h1, h0)
+        fo[r, t, j] = ti.cast(fl, ti.i8)
+        flying += fl
+        landed += ti.select((fl != 0) & (h1 < 0.0), 1, 0)
+        # Unconditional (no branch, so the loop stays vector code): the
+        # scatter buffer is zero almost everywhere.
+        s.nq[r, t, j] = s.nq[r, t, j] + fold[r, t, j]
+        fold[r, t, j] = 0
+    return ti.math.ivec2(flying, landed)
+
+
+@ti.func
+def _bounce_row(s: ti.template(), hi: ti.template(), uo: ti.template(), ho: ti.template(),
+                fo: ti.template(), target: ti.template(), r: ti.i32, b: ti.i32, t: ti.i32,
+                step: ti.i32, dt: ti.f32, shake: ti.i32, xi: ti.f32, n0sq: ti.f32,
+                n1sq: ti.f32) -> ti.i32:
+    """Bounce the landers of row t (a few per row); returns how many settled."""
+    L = ti.static(s.nq.shape[1])
+    uc = t & 7
+    settled = 0
+    for j in range(L):
+        if fo[r, t, j] != 0 and ho[r, t, j] < 0.0:
+            settled += 1 - _land(s, r, t, j, s.ring_u[r, b, uc, j + 1], hi[r, t, j], step, dt,
+                                 shake, xi, n0sq, n1sq, uo, ho, fo, target)
+    return settled
+
+
+@ti.func
+def _advance_rows(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32, i0: ti.i32,
+                  i1: ti.i32, step: ti.i32, dt: ti.f32, nu: ti.f32, shake: ti.i32, xi: ti.f32,
+                  n0sq: ti.f32, n1sq: ti.f32) -> ti.i32:
+    """RK4 step `step` of rows i0..i1-1 of replica r, with the ring buffers of block b.
+    Returns how many of those sites fly at its end."""
+    ui, hi, fi = ti.static(buffers(s, parity))
+    uo, ho, fo = ti.static(buffers(s, 1 - parity))
+    target = ti.static(scatter_buffer(s, parity))
+    fold = ti.static(scatter_buffer(s, 1 - parity))
     half = 0.5 * dt
     sixth = dt / 6.0
-    for k in ti.static(range(nsteps)):
-        # Stage 1, lift-off of resting sites pulled up by their neighbours,
-        # and the hops of the previous step's bounces.
-        for r, i, j in s.u:
+    for t in range(i0 - 4, i0 - 2):
+        _load_u(s, ui, r, b, t)
+    flying = 0
+    # Iteration t: stage 1 of row t, 2 of t-1, 3 of t-2, 4 of t-3 (each needs the
+    # previous stage on the rows around it, computed in the iterations before).
+    for t in range(i0 - 3, i1 + 3):
+        _load_u(s, ui, r, b, t + 1)
+        _stage1(s, fi, r, b, t, nu, half)
+        if t - 1 >= i0 - 2:
+            _stage_mid(s, s.ring_s1, s.ring_s2, r, b, t - 1, nu, half)
+        if t - 2 >= i0 - 1:
+            _stage_mid(s, s.ring_s2, s.ring_s3, r, b, t - 2, nu, dt)
+        if t - 3 >= i0:
+            row = t - 3
+            fl = _stage4(s, hi, uo, ho, fo, fold, r, b, row, nu, sixth)
+            flying += fl[0]
+            if fl[1] > 0:
+                flying -= _bounce_row(s, hi, uo, ho, fo, target, r, b, row, step, dt, shake,
+                                      xi, n0sq, n1sq)
+    return flying
+
+
+@ti.kernel
+def steps_rows(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f32, nu: ti.f32,
+               shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+    """2 npairs RK4 steps from step index `step0`, one pass each: every (replica,
+    row block) is a task. Replicas in which nothing flew at the start are skipped."""
+    L = ti.static(s.nq.shape[1])
+    nb = ti.static(s.ring_u.shape[1])
+    for k in ti.static(range(2 * npairs)):
+        ti.loop_config(block_dim=1)  # one task per block (the default chunk is larger)
+        for r, b in ti.ndrange(s.seed.shape[0], nb):
             if s.busy[r] != 0:
-                if ti.static(k > 0):
-                    hop.scatter_site(s, r, i, j, shake)
-                u0 = s.u[r, i, j]
-                k1 = nu * laplacian(s.u, r, i, j) - 1.0
-                fly = s.flying[r, i, j] != 0
-                if not fly and k1 > 0.0:
-                    s.flying[r, i, j] = ti.i8(1)
-                    fly = True
-                s.acc_u[r, i, j] = k1
-                s.acc_h[r, i, j] = u0
-                s.ua[r, i, j] = ti.select(fly, u0 + half * k1, 0.0)
-        for r, i, j in s.u:
+                s.block_flying[r, b] = _advance_rows(
+                    s, k % 2, r, b, b * L // nb, (b + 1) * L // nb, step0 + k, dt, nu, shake,
+                    xi, n0sq, n1sq)
+    for _ in range(1):  # one task: the totals of the blocks
+        s.flying_total[None] = 0
+        for r in range(s.seed.shape[0]):
+            c = 0
+            for b in range(nb):
+                c += s.block_flying[r, b]
+            s.flying_count[r] = c
+            s.busy[r] = 1 if c > 0 else 0
+            s.flying_total[None] += c
+
+
+@ti.kernel
+def steps_replicas(s: ti.template(), npairs: ti.i32, step0: ti.i32, dt: ti.f32, nu: ti.f32,
+                   shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+    """Up to 2 npairs RK4 steps from step index `step0`: each replica is one task
+    that steps its whole lattice until nothing flies (no hand-off between steps)."""
+    L = ti.static(s.nq.shape[1])
+    ti.loop_config(block_dim=1)  # one task per replica (the default chunk is larger)
+    for r in range(s.seed.shape[0]):
+        if s.busy[r] != 0:
+            flying = 1
+            p = 0
+            while p < npairs and flying > 0:
+                k = step0 + 2 * p
+                _advance_rows(s, 0, r, 0, 0, L, k, dt, nu, shake, xi, n0sq, n1sq)
+                flying = _advance_rows(s, 1, r, 0, 0, L, k + 1, dt, nu, shake, xi, n0sq, n1sq)
+                p += 1
+            s.flying_count[r] = flying
+            s.busy[r] = 1 if flying > 0 else 0
+    for _ in range(1):
+        s.flying_total[None] = 0
+        for r in range(s.seed.shape[0]):
+            s.flying_total[None] += s.flying_count[r]
+
+
+# ---- one thread per site (GPU schedule) -------------------------------------------------
+
+
+@ti.func
+def _site_stage1(s: ti.template(), ui: ti.template(), fi: ti.template(), r: ti.i32, i: ti.i32,
+                 j: ti.i32, nu: ti.f32, half: ti.f32):
+    u0 = ui[r, i, j]
+    k1 = nu * laplacian(ui, r, i, j) - 1.0
+    fl = ti.select(fi[r, i, j] != 0, 1, ti.select(k1 > 0.0, 1, 0))
+    s.stage_fly[r, i, j] = ti.cast(fl, ti.i8)
+    s.acc_u[r, i, j] = k1
+    s.acc_h[r, i, j] = u0
+    s.ua[r, i, j] = ti.select(fl != 0, u0 + half * k1, 0.0)
+
+
+@ti.func
+def _site_stage_mid(s: ti.template(), ui: ti.template(), src: ti.template(), dst: ti.template(),
+                    r: ti.i32, i: ti.i32, j: ti.i32, nu: ti.f32, c: ti.f32):
+    k = nu * laplacian(src, r, i, j) - 1.0
+    s.acc_u[r, i, j] += 2.0 * k
+    s.acc_h[r, i, j] += 2.0 * src[r, i, j]
+    dst[r, i, j] = ti.select(s.stage_fly[r, i, j] != 0, ui[r, i, j] + c * k, 0.0)
+
+
+@ti.kernel
+def steps_sites(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f32, nu: ti.f32,
+                shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+    """2 npairs RK4 steps from step index `step0`, one thread per site and four
+    passes per step (stage 4 also folds the previous hops and bounces)."""
+    half = 0.5 * dt
+    sixth = dt / 6.0
+    for k in ti.static(range(2 * npairs)):
+        ui, hi, fi = ti.static(buffers(s, k % 2))
+        uo, ho, fo = ti.static(buffers(s, 1 - k % 2))
+        target = ti.static(scatter_buffer(s, k % 2))
+        fold = ti.static(scatter_buffer(s, 1 - k % 2))
+        for r, i, j in s.nq:
             if s.busy[r] != 0:
-                _middle_stage(s, s.ua, s.ub, r, i, j, nu, half)  # stage 2
-        for r, i, j in s.u:
+                _site_stage1(s, ui, fi, r, i, j, nu, half)
+        for r, i, j in s.nq:
             if s.busy[r] != 0:
-                _middle_stage(s, s.ub, s.ua, r, i, j, nu, dt)  # stage 3
-        # Stage 4, the update, and landing. Only this site's own u, h, nq are
-        # written here; neighbours read ua only.
-        for r, i, j in s.u:
+                _site_stage_mid(s, ui, s.ua, s.ub, r, i, j, nu, half)
+        for r, i, j in s.nq:
             if s.busy[r] != 0:
-                fly = s.flying[r, i, j] != 0
+                _site_stage_mid(s, ui, s.ub, s.ua, r, i, j, nu, dt)
+        for r, i, j in s.nq:
+            if s.busy[r] != 0:
+                fl = s.stage_fly[r, i, j] != 0
                 k4 = nu * laplacian(s.ua, r, i, j) - 1.0
-                u0 = s.u[r, i, j]
-                h0 = s.h[r, i, j]
+                u0 = ui[r, i, j]
+                h0 = hi[r, i, j]
                 u1 = u0 + sixth * (s.acc_u[r, i, j] + k4)
                 h1 = h0 + sixth * (s.acc_h[r, i, j] + s.ua[r, i, j])
-                if fly and h1 < 0.0:
-                    th = _land_fraction(h0, dt * u0, h1, dt * u1)
-                    u_land = u0 + th * (u1 - u0)
-                    t_event = (ti.cast(step0 + k, ti.f32) + th) * dt
-                    hop.bounce(s, r, i, j, ti.abs(u_land), (1.0 - th) * dt, t_event,
-                               step0 + k, xi, n0sq, n1sq)
-                else:
-                    s.u[r, i, j] = ti.select(fly, u1, u0)
-                    s.h[r, i, j] = ti.select(fly, h1, h0)
-    for r, i, j in s.nq:
-        if s.busy[r] != 0:
-            hop.scatter_site(s, r, i, j, shake)
-    _count_flying(s)
+                uo[r, i, j] = ti.select(fl, u1, u0)
+                ho[r, i, j] = ti.select(fl, h1, h0)
+                fo[r, i, j] = ti.cast(fl, ti.i8)
+                _fold(s, fold, r, i, j)
+                if fl and h1 < 0.0:
+                    _land(s, r, i, j, u0, h0, step0 + k, dt, shake, xi, n0sq, n1sq,
+                          uo, ho, fo, target)
+    count_flying(s)

@@ -2,18 +2,23 @@
 
 A site that lands with speed |u| rebounds with u_r = alpha(n) |u|. If its hop
 range Rmax = xi u_r^2 is below one lattice spacing it settles; otherwise its
-whole mass is set aside (`pending`) and scattered by `scatter_site` in N =
-floor(n) + 1 packets: N - 1 whole grains, then the leftover. Taking the mass
-out in one loop and adding it back with atomics in the next keeps the result
-independent of thread scheduling (integer atomics commute).
+whole mass leaves it at once and is scattered in N = floor(n) + 1 packets:
+N - 1 whole grains, then the leftover.
+
+The packets are added (integer atomics, which commute) to a scatter buffer
+that nothing reads during the pass that fills it; the flight folds that
+buffer into the density in the next step, before any bounce of that step
+reads a density. So a bounce sees every hop of the earlier steps and none of
+its own step, whatever the thread scheduling.
 """
 
 import taichi as ti
 
+from ..params import QUANTA_PER_GRAIN
 from . import rng
 
-INV_Q = 1.0 / 65536.0  # grains per quantum; must match params.QUANTA_PER_GRAIN
-Q = 65536
+Q = QUANTA_PER_GRAIN
+INV_Q = 1.0 / QUANTA_PER_GRAIN  # grains per quantum (a power of two: exact)
 MAX_ATTEMPTS = 64  # rejection-sampling attempts for a direction (P(fail) ~ 1e-43)
 
 
@@ -23,39 +28,49 @@ def alpha(n: ti.f32, n0sq: ti.f32, n1sq: ti.f32) -> ti.f32:
 
 
 @ti.func
-def bounce(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, speed: ti.f32, tau: ti.f32,
-           t_event: ti.f32, step: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+def rebound(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, speed: ti.f32, tau: ti.f32,
+            t_event: ti.f32, step: ti.i32, shake: ti.i32, xi: ti.f32, n0sq: ti.f32,
+            n1sq: ti.f32, uo: ti.template(), ho: ti.template(), fo: ti.template(),
+            target: ti.template()) -> ti.i32:
     """Site (i, j) of replica r hits the plate with `speed` at time `t_event`, in RK4 step
-    `step` (-1: the launch).
+    `step` (-1: the launch); writes its new u, h and flying flag to `uo`, `ho`, `fo`
+    and scatters its mass into `target`. Returns 1 if it flies on, 0 if it settles.
 
     `tau` is what is left of the current time step after the impact; a site
     that rebounds flies it ballistically (so that with nu = 0 flights are
     exact), a site that settles rests at h = u = 0.
     """
-    n = ti.cast(s.nq[r, i, j], ti.f32) * INV_Q
+    m = s.nq[r, i, j]
+    n = ti.cast(m, ti.f32) * INV_Q
     ur = alpha(n, n0sq, n1sq) * speed
     rmax = xi * ur * ur
+    flies = 0
     if rmax < 1.0:
-        s.flying[r, i, j] = ti.i8(0)
-        s.h[r, i, j] = 0.0
-        s.u[r, i, j] = 0.0
+        fo[r, i, j] = ti.i8(0)
+        ho[r, i, j] = 0.0
+        uo[r, i, j] = 0.0
         ti.atomic_max(s.t_settle[r], t_event)
         ti.atomic_max(s.steps_needed[r], step + 1)  # steps 0..step were needed
     else:
-        s.flying[r, i, j] = ti.i8(1)
-        s.pending[r, i, j] = s.nq[r, i, j]
+        flies = 1
+        fo[r, i, j] = ti.i8(1)
+        ho[r, i, j] = ur * tau - 0.5 * tau * tau
+        uo[r, i, j] = ur - tau
+        nb = s.nbounce[r, i, j]  # index of this bounce (0: the launch): part of the RNG key
+        s.nbounce[r, i, j] = nb + 1
         s.nq[r, i, j] = 0
-        s.rmax[r, i, j] = rmax
-        s.h[r, i, j] = ur * tau - 0.5 * tau * tau
-        s.u[r, i, j] = ur - tau
-        s.nbounce[r, i, j] += 1
-        s.row_bounces[r, i] += 1
+        hops = scatter(s, r, i, j, m, rmax, nb, shake, target)
+        ti.atomic_add(s.row_bounces[r, i], 1)
+        ti.atomic_add(s.row_hops[r, i], hops)
         ti.atomic_max(s.rmax_max[r], rmax)
+    return flies
 
 
 @ti.func
-def scatter_site(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, shake: ti.i32):
-    """Redistribute the pending mass of site (i, j) of replica r, then count its hops.
+def scatter(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, m: ti.i32, rmax: ti.f32,
+            nb: ti.i32, shake: ti.i32, target: ti.template()) -> ti.i32:
+    """Add the m quanta leaving site (i, j) of replica r at its bounce number nb to
+    `target` in packets; returns the number of hops (packets that left the site).
 
     Displacement: R uniform in [0, Rmax) and a uniformly random direction,
     each component of (R cos phi, R sin phi) truncated toward zero. The
@@ -63,18 +78,15 @@ def scatter_site(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, shake: ti.i3
     and sqrt, all correctly rounded, so the NumPy reference gets the same
     bits; sin/cos differ between libraries).
     """
-    m = s.pending[r, i, j]
+    hops = 0
     if m > 0:
         L = s.nq.shape[1]
         seed_key = rng.key(s.seed[r], ti.u32(rng.STREAM_HOP))
-        rmax = s.rmax[r, i, j]
-        nb = s.nbounce[r, i, j] - 1  # index of the bounce that set this mass aside
         k = rng.combine(rng.combine(seed_key, ti.cast(shake, ti.u32)),
                         ti.cast(i * L + j, ti.u32))
         k = rng.combine(k, ti.cast(nb, ti.u32))
         npackets = m // Q + 1
         left = m - (npackets - 1) * Q
-        hops = 0
         for p in range(npackets):
             mass = Q if p < npackets - 1 else left
             if mass > 0:
@@ -95,8 +107,7 @@ def scatter_site(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, shake: ti.i3
                 dj = ti.cast(radius * cy, ti.i32)
                 ti2 = (i + di) % L
                 tj2 = (j + dj) % L
-                ti.atomic_add(s.nq[r, ti2, tj2], mass)
+                ti.atomic_add(target[r, ti2, tj2], mass)
                 if di != 0 or dj != 0:
                     hops += 1
-        s.pending[r, i, j] = 0
-        s.row_hops[r, i] += hops
+    return hops

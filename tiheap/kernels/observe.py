@@ -35,7 +35,8 @@ def _at_rest(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32):
     s.h[r, i, j] = 0.0
     s.u[r, i, j] = 0.0
     s.flying[r, i, j] = ti.i8(0)
-    s.pending[r, i, j] = 0
+    s.inc0[r, i, j] = 0
+    s.inc1[r, i, j] = 0
     s.nbounce[r, i, j] = 0
 
 

@@ -20,9 +20,10 @@ from .spec import RunSpec
 AUTO_BATCH_MAX_L = 256
 #: "auto" puts at most this many runs in one batch.
 AUTO_BATCH_MAX_R = 64
-#: No batch's lattice fields may take more than this (49 B per site and replica).
+#: No batch's lattice fields may take more than this (42 B per site and replica on
+#: a CPU; the GPU schedule's stage fields add 17).
 BATCH_MAX_BYTES = 2 << 30
-BYTES_PER_SITE = 49
+BYTES_PER_SITE = 42
 
 
 def group_runs(runs: Sequence[RunSpec], batch: int | str, slots: int) -> list[list[RunSpec]]:
