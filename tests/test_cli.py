@@ -202,7 +202,9 @@ def test_bench_runs_and_checks_its_comparisons(tmp_path):
     assert "identical result: True" in r.stdout and "per parallel pass" in r.stdout
     res = json.loads(out.read_text())
     (row,) = res["L"]
-    assert row["L"] == 8 and row["shakes_per_s"] > 0 and row["bytes_per_site"] == 49
+    from tiheap.sweep.grouping import BYTES_PER_SITE
+
+    assert row["L"] == 8 and row["shakes_per_s"] > 0 and row["bytes_per_site"] == BYTES_PER_SITE
     assert abs(sum(row["fraction"].values()) - 1) < 1e-9
     assert res["reference"]["same_result"] and res["batch"]["same_result"]
     assert res["batch"]["R"] == 3 and res["machine"]["pass_overhead_us"] > 0

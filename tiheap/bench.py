@@ -85,7 +85,7 @@ def workload(L: int, shakes: int):
 
 def bench_L(L: int, shakes: int, repeats: int) -> dict:
     """Time `repeats` runs of the first `shakes` shakes at side L."""
-    from .simulation import STEPS_PER_LAUNCH, Simulation
+    from .simulation import STEPS_PER_LAUNCH, Simulation, flight_schedule
 
     p = workload(L, shakes)
     t = time.perf_counter()
@@ -101,9 +101,12 @@ def bench_L(L: int, shakes: int, repeats: int) -> dict:
             wall = time.perf_counter() - t
             ph = dict(sim.phase_seconds)
             bytes_per_site = sim.state.bytes_per_site()
+            schedule = flight_schedule(sim.state)
+        # Steps executed: a launch's steps are rounded up to the launch (a
+        # replica task stops after the pair in which its flight ended).
+        per = 2 if schedule == "replicas" else STEPS_PER_LAUNCH[schedule]
         shake_recs = recs[1:]
-        steps = sum(-(-r.flight_steps // STEPS_PER_LAUNCH) * STEPS_PER_LAUNCH
-                    for r in shake_recs)  # steps executed, batches rounded up
+        steps = sum(-(-r.flight_steps // per) * per for r in shake_recs)
         sweeps = sum(r.sweeps for r in shake_recs)
         # Every sweep pair also runs when converged: 2 per check round.
         runs.append(dict(wall=wall, steps=steps, sweeps=sweeps,
