@@ -180,3 +180,18 @@ def test_missing_numba_is_a_clear_import_error(monkeypatch):
     importlib.reload(importlib.import_module("tiheap.baselines"))  # still imports
     with pytest.raises(ImportError, match=r'pip install -e "\.\[baselines\]"'):
         importlib.import_module("tiheap.baselines.numba_script")
+
+
+def test_agreement_summary_and_table():
+    from tiheap.baselines.agreement import format_agreement, ln_volumes, summarize
+
+    a = ln_volumes("numpy", 8, GAMMA, 2, [0, 1, 2])
+    assert a.shape == (3, 3) and np.all(np.isfinite(a))
+    res = summarize({"tiheap": a, "numpy": a + 0.1}, ks=[0, 2])
+    mean, se = res["numpy"][2]
+    assert mean == pytest.approx(a[:, 2].mean() + 0.1)
+    assert se == pytest.approx(a[:, 2].std(ddof=1) / np.sqrt(3))
+    table = format_agreement(res)
+    assert "z(numpy)" in table and len(table.splitlines()) == 3
+    with pytest.raises(ValueError, match="unknown implementation"):
+        ln_volumes("fortran", 8, GAMMA, 1, [0])

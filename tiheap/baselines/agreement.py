@@ -6,6 +6,21 @@ what must agree is the ensemble: the mean of ln V(k) over independent
 initial layers, within its standard error. Two ensembles (tiheap's and a
 baseline's seeds are independent runs) agree at k when
 z = (mean_b - mean_t) / sqrt(se_b^2 + se_t^2) is of order one.
+
+Measured (L = 32, gamma = 10, 64 seeds each, Numba baseline; mean ln V):
+
+    k   tiheap           adaptive (z)          limited (z)
+    1   0.3827 +- 0.0031  0.3985 +- 0.0026 (3.9)  0.3849 +- 0.0028 (0.5)
+    2   0.4186 +- 0.0037  0.4325 +- 0.0042 (2.5)  0.4143 +- 0.0041 (-0.8)
+    5   0.6211 +- 0.0126  0.5968 +- 0.0142 (-1.3) 0.6146 +- 0.0165 (-0.3)
+   10   1.5019 +- 0.0389  1.3845 +- 0.0427 (-2.0) 1.4184 +- 0.0435 (-1.4)
+   20   2.6229 +- 0.0389  2.6386 +- 0.0337 (0.3)  2.5810 +- 0.0365 (-0.8)
+
+The default ("adaptive") avalanche follows the continuum flow and relaxes
+to slightly larger heaplets in the first shakes than tiheap's limited
+sweep; with avalanche="limited" (tiheap's discretisation) the baselines
+agree with tiheap at every k. The NumPy baseline gives the same numbers
+within the statistics (16 seeds).
 """
 
 from __future__ import annotations

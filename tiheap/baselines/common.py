@@ -28,8 +28,11 @@ class Model:
     * "limited": tiheap's scheme, a fixed eta dtau = eta * avalanche_dt and
       the per-face fraction c = min(eta dtau (beta s^2 - 1),
       0.25 (1 - tan(theta_c) / s)). Steep faces move less than the
-      continuum flux says, which changes where relaxation stops (ln V after
-      one shake at L = 32, gamma = 10 is ~0.016 lower than "adaptive").
+      continuum flux says, which changes where relaxation stops: ln V after
+      one shake (L = 32, gamma = 10, the same 64 flights) is
+      0.0136 +- 0.0006 lower than with "adaptive". tiheap agrees with
+      "limited" at every k <= 20 and with "adaptive" except at k = 1, 2
+      (see `agreement`).
     """
 
     xi: float = 5.959
