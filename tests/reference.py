@@ -40,7 +40,7 @@ STREAM_INIT = 1
 STREAM_HOP = 2
 GOLDEN = 0x9E3779B9
 MAX_ATTEMPTS = 64
-BISECTIONS = 40
+NEWTON_STEPS = 8
 
 
 # ---- random numbers --------------------------------------------------------
@@ -188,24 +188,25 @@ def laplacian(f: np.ndarray) -> np.ndarray:
             + np.roll(f, 1, 1)) - F(4.0) * f
 
 
-def hermite(h0, m0, h1, m1, th) -> np.float32:
-    """Cubic Hermite interpolant on [0, 1] (order: the four basis terms summed left to right)."""
-    t2 = th * th
-    t3 = t2 * th
-    return (((F(2.0) * t3 - F(3.0) * t2 + F(1.0)) * h0 + (t3 - F(2.0) * t2 + th) * m0)
-            + (F(3.0) * t2 - F(2.0) * t3) * h1) + (t3 - t2) * m1
-
-
 def land_fraction(h0, m0, h1, m1) -> np.float32:
-    """First root in (0, 1] of the Hermite cubic: 40 bisections, keep hi."""
+    """Root in (0, 1] of the Hermite cubic h0 + m0 t + a2 t^2 + a3 t^3 (h0 >= 0 > h1):
+    safeguarded Newton from the secant root, NEWTON_STEPS steps; a step outside
+    the bracket kept by the cubic's sign is replaced by bisection. Order: as written."""
+    two, three = F(2.0), F(3.0)
+    a2 = (three * (h1 - h0) - two * m0) - m1
+    a3 = (two * (h0 - h1) + m0) + m1
     lo, hi = F(0.0), F(1.0)
-    for _ in range(BISECTIONS):
-        mid = F(0.5) * (lo + hi)
-        if hermite(h0, m0, h1, m1, mid) >= F(0.0):
-            lo = mid
+    t = h0 / (h0 - h1)
+    for _ in range(NEWTON_STEPS):
+        p = ((a3 * t + a2) * t + m0) * t + h0
+        if p >= F(0.0):
+            lo = t
         else:
-            hi = mid
-    return hi
+            hi = t
+        dp = ((three * a3) * t + two * a2) * t + m0
+        tn = t - p / dp if dp != F(0.0) else F(-1.0)
+        t = tn if lo <= tn <= hi else F(0.5) * (lo + hi)
+    return min(max(t, F(1e-12)), F(1.0))
 
 
 @dataclass

@@ -161,8 +161,9 @@ def _land_kernel(h0: ti.types.ndarray(dtype=ti.f32, ndim=1),
 
 
 def test_landing_fraction_bitwise():
-    """The Hermite bisection on random end states (h >= 0 > h1), bit for bit;
-    on ballistic arcs it finds the exact landing time."""
+    """The landing root (safeguarded Newton on the Hermite cubic) on random end
+    states (h >= 0 > h1), bit for bit; on ballistic arcs it finds the exact
+    landing time."""
     gen = np.random.default_rng(8)
     n = 3000
     dt = np.float32(0.02)

@@ -5,7 +5,7 @@ du/dt = nu Lap(u) - g, dh/dt = u (g = 1). Sites on the plate keep h = u = 0
 and enter the flight only when the coupling pulls them up (du/dt > 0 at the
 start of a step). A flying site whose step ends below the plate landed in
 that step: the landing instant is the root of the cubic Hermite interpolant
-of h (exact for a ballistic arc), the landing speed is interpolated linearly
+of h (exact for a ballistic arc; safeguarded Newton), the landing speed is interpolated linearly
 (also exact for a ballistic arc), and the site bounces there (hop.rebound).
 
 One RK4 step reads (u, h, flying) from one buffer and writes the other, so a
@@ -40,7 +40,7 @@ import taichi as ti
 from . import hop
 from .lattice import laplacian
 
-BISECTIONS = 40  # root of the landing cubic to f32 resolution
+NEWTON_STEPS = 8  # landing root: the error squares each step; 3-4 reach f32 resolution
 
 
 def buffers(s, parity: int):
@@ -64,26 +64,29 @@ def lap5(c: ti.f32, ip: ti.f32, im: ti.f32, jp: ti.f32, jm: ti.f32) -> ti.f32:
 
 
 @ti.func
-def _hermite(h0: ti.f32, m0: ti.f32, h1: ti.f32, m1: ti.f32, th: ti.f32) -> ti.f32:
-    """Cubic Hermite interpolant on [0, 1] with end values h and slopes m."""
-    t2 = th * th
-    t3 = t2 * th
-    return ((2.0 * t3 - 3.0 * t2 + 1.0) * h0 + (t3 - 2.0 * t2 + th) * m0
-            + (3.0 * t2 - 2.0 * t3) * h1 + (t3 - t2) * m1)
-
-
-@ti.func
 def _land_fraction(h0: ti.f32, m0: ti.f32, h1: ti.f32, m1: ti.f32) -> ti.f32:
-    """First crossing of h = 0 in [0, 1] given h0 >= 0 > h1 (bisection)."""
+    """Root in (0, 1] of the cubic Hermite interpolant through (0, h0, slope m0) and
+    (1, h1, slope m1), h0 >= 0 > h1: safeguarded Newton from the secant root,
+    NEWTON_STEPS steps; a step that leaves the bracket [lo, hi] (kept by the sign of
+    the cubic) is replaced by bisection. The cubic in power form:
+    h0 + m0 t + a2 t^2 + a3 t^3."""
+    a2 = (3.0 * (h1 - h0) - 2.0 * m0) - m1
+    a3 = (2.0 * (h0 - h1) + m0) + m1
     lo = 0.0
     hi = 1.0
-    for _ in range(BISECTIONS):
-        mid = 0.5 * (lo + hi)
-        if _hermite(h0, m0, h1, m1, mid) >= 0.0:
-            lo = mid
+    t = h0 / (h0 - h1)
+    for _ in range(NEWTON_STEPS):
+        p = ((a3 * t + a2) * t + m0) * t + h0
+        if p >= 0.0:
+            lo = t
         else:
-            hi = mid
-    return hi
+            hi = t
+        dp = ((3.0 * a3) * t + 2.0 * a2) * t + m0
+        tn = -1.0
+        if dp != 0.0:
+            tn = t - p / dp
+        t = ti.select((tn >= lo) & (tn <= hi), tn, 0.5 * (lo + hi))
+    return ti.min(ti.max(t, 1e-12), 1.0)
 
 
 @ti.func
