@@ -6,16 +6,22 @@ repeat starts again from that layer, so every repeat does the same work;
 medians over repeats are reported. Kernel compilation is done once before
 timing (it is reported separately).
 
-Effective bandwidth counts the bytes each pass streams once per site
-(stencil neighbours are assumed to come from cache):
+Effective bandwidth counts the bytes of the lattice fields each step or
+sweep must stream once per site (the row pipelines keep their ring rows in
+cache; kernels/flight.py):
 
-* flight, per site and RK4 step: stage 1 reads u, flying and writes ua,
-  acc_u, acc_h (17 B); stages 2 and 3 read ua|ub, u, acc_u, acc_h, flying
-  and write ub|ua, acc_u, acc_h (29 B each); stage 4 reads ua, u, h, acc_u,
-  acc_h, flying and writes u, h (29 B); the scatter pass reads pending
-  (4 B): FLIGHT_BYTES_PER_SITE_STEP = 108.
-* avalanche, per site and sweep: the count pass reads nq (4 B), the flux
-  pass reads nq and writes the other buffer (8 B): 12 B.
+* flight, per site and RK4 step: read u, h, flying of one buffer and write
+  them to the other (18 B); the fold reads the scatter buffer and the density
+  and writes both (16 B): FLIGHT_BYTES_PER_SITE_STEP = 34.
+* avalanche, per site and sweep: read one density buffer, write the other:
+  8 B.
+
+With `--baselines`, the same model written without tiheap (tiheap.baselines:
+a vectorized NumPy script and a Numba script) is timed in the same run, per
+shake over a window of shakes (a run to the window's end minus a run to its
+start, from the same seed), at each `--baseline-L`; and the mean ln V(k) of
+a few seeds of each is compared with tiheap's (statistical agreement, not
+bitwise: the baselines use float64, dt = 0.01 and their own random numbers).
 
 With `--replicas R`, R runs (seeds 0..R-1) of that workload at one L are
 timed one after the other and then together in one `Batch`, and the final
@@ -37,8 +43,11 @@ from pathlib import Path
 
 import numpy as np
 
-FLIGHT_BYTES_PER_SITE_STEP = 108
-AVALANCHE_BYTES_PER_SITE_SWEEP = 12
+FLIGHT_BYTES_PER_SITE_STEP = 34
+AVALANCHE_BYTES_PER_SITE_SWEEP = 8
+#: Shake windows (first, last) of the baseline comparison: the issue that asked
+#: for it timed shakes 6-15 at L = 128 and 2-4 at L = 512.
+BASELINE_WINDOWS = {128: (5, 15), 512: (1, 4)}
 
 
 def numpy_copy_bandwidth(nbytes: int = 256 << 20, repeats: int = 5) -> float:
@@ -201,9 +210,76 @@ def batch_ratio(L: int, R: int, shakes: int) -> dict:
             "same_result": bool(np.array_equal(np.stack(alone), together))}
 
 
+def _tiheap_run(L: int, gamma: float, shakes: int, seed: int = 0,
+                threads: int | None = None) -> np.ndarray:
+    """tiheap with the baselines' run() signature: V(k), k = 0..shakes (threads
+    are those Taichi started with)."""
+    from .params import Params
+    from .simulation import Simulation
+
+    with Simulation(Params(L=L, gamma=gamma, seed=seed, shakes=shakes)) as sim:
+        return np.array([r.V for r in sim.run()])
+
+
+def baseline_window(L: int) -> tuple[int, int]:
+    return BASELINE_WINDOWS.get(L, (1, 4) if L > 128 else (5, 15))
+
+
+def baseline_ratios(Ls: list[int], threads: int | None, out=sys.stdout) -> dict:
+    """Seconds per shake of tiheap and of both baselines over the same window of
+    shakes (gamma = 10, seed 0), in this run, and the ratios."""
+    from .baselines import common, numpy_script
+
+    try:
+        from .baselines import numba_script
+    except ImportError as e:
+        numba_script = None
+        print(f"Numba baseline skipped: {e}", file=out)
+    rows = []
+    print("vs baselines (gamma = 10, seed 0; seconds per shake over the same shakes, a run "
+          "to the last minus a run to the first):", file=out)
+    print(f"{'L':>6} {'shakes':>7} {'tiheap':>8} {'Numba':>8} {'NumPy':>8} "
+          f"{'tiheap vs Numba':>15} {'tiheap vs NumPy':>15}", file=out)
+    for L in Ls:
+        first, last = baseline_window(L)
+        row = {"L": L, "first": first, "last": last}
+        row["tiheap_s"] = common.seconds_per_shake(_tiheap_run, L, 10.0, first, last)
+        row["numba_s"] = (numba_script.seconds_per_shake(L, 10.0, first, last, threads=threads)
+                          if numba_script else float("nan"))
+        row["numpy_s"] = numpy_script.seconds_per_shake(L, 10.0, first, last)
+        row["vs_numba"] = row["numba_s"] / row["tiheap_s"]
+        row["vs_numpy"] = row["numpy_s"] / row["tiheap_s"]
+        rows.append(row)
+        print(f"{L:>6} {first + 1:>3}-{last:<3} {row['tiheap_s']:>8.3f} {row['numba_s']:>8.3f} "
+              f"{row['numpy_s']:>8.2f} {row['vs_numba']:>14.2f}x {row['vs_numpy']:>14.1f}x",
+              file=out, flush=True)
+    return {"rows": rows}
+
+
+def baseline_agreement(threads: int | None, out=sys.stdout, L: int = 32, shakes: int = 20,
+                       seeds: int = 8) -> dict:
+    """Mean ln V(k) +- standard error of tiheap and the baselines (independent seeds'
+    ensembles of each), with z-scores against tiheap."""
+    from .baselines import agreement, format_agreement
+
+    impls = ["tiheap", "numpy"]
+    try:
+        from .baselines import numba_script  # noqa: F401
+        impls.append("numba")
+    except ImportError:
+        pass
+    res = agreement(L=L, gamma=10.0, shakes=shakes, seeds=range(seeds), impls=impls,
+                    threads=threads)
+    print(f"agreement with the baselines (L = {L}, gamma = 10, {seeds} seeds, mean ln V(k) "
+          f"+- standard error, z against tiheap):", file=out)
+    print(format_agreement(res), file=out)
+    return {impl: {str(k): v for k, v in d.items()} for impl, d in res.items()}
+
+
 def run_bench(Ls: list[int], shakes: int, repeats: int, arch: str, threads: int | None,
               reference_L: int | None, json_path: Path | None,
-              out=sys.stdout, replicas: int = 0, replica_L: int = 128) -> dict:
+              out=sys.stdout, replicas: int = 0, replica_L: int = 128,
+              baselines: list[int] | None = None) -> dict:
     from . import backend
 
     a = backend.init(arch, threads)
@@ -248,6 +324,9 @@ def run_bench(Ls: list[int], shakes: int, repeats: int, arch: str, threads: int 
               f"{shakes} shakes each): {br['sequential_run_shakes_per_s']:.2f} run-shakes/s "
               f"one run after another, {br['batched_run_shakes_per_s']:.2f} in one batch: "
               f"{br['speedup']:.1f}x; identical result: {br['same_result']}", file=out)
+    if baselines:
+        result["baselines"] = baseline_ratios(baselines, a.threads, out)
+        result["agreement"] = baseline_agreement(a.threads, out)
     if json_path:
         Path(json_path).write_text(json.dumps(result, indent=1))
     return result

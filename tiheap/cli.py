@@ -115,6 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "(0: skip)")
     b.add_argument("--replica-L", type=_number(int), default=128,
                    help="L of the batched-replica comparison")
+    b.add_argument("--baselines", type=_number(int), nargs="*", default=None, metavar="L",
+                   help="also time the NumPy and Numba scripts of the same model at these L "
+                   "(none given: 128 512) and check that they agree statistically")
     b.add_argument("--json", type=Path, default=None, help="also write the numbers here")
 
     rp = sub.add_parser("reproduce", help="answer the six standard questions (figures, report)",
@@ -253,9 +256,14 @@ def main(argv: list[str] | None = None) -> int:
                     or args.replica_L < 4):
                 raise UserError("bench needs L >= 4, --shakes >= 1, --repeats >= 1, "
                                 "--replicas >= 0 and --replica-L >= 4")
+            baselines = args.baselines
+            if baselines is not None and not baselines:
+                baselines = [128, 512]
+            if baselines and min(baselines) < 8:
+                raise UserError("bench --baselines needs L >= 8")
             run_bench(args.L, args.shakes, args.repeats, args.arch, args.threads,
                       args.reference_L or None, args.json, replicas=args.replicas,
-                      replica_L=args.replica_L)
+                      replica_L=args.replica_L, baselines=baselines)
             return 0
         if args.command == "run" and args.resume is None:
             from .job import run_job
