@@ -6,10 +6,15 @@
 Both versions are loaded side by side, run alternately on the same state
 (R replicas at side L, defaults with gamma = 10), timed, and their results
 compared bit for bit. On a noisy machine only such interleaved ratios are
-trustworthy; the ratio of every repeat is printed.
+trustworthy; the ratio of every repeat is printed. Both must fit the
+current State (tiheap/state.py); across revisions that changed the fields use
+scripts/ab_revisions.py.
 
 * flight: launch, then `--launches` launches of 8 RK4 steps (default 30).
 * avalanche: relaxation to the cutoff of the density after one flight.
+
+`--schedule` picks the CPU schedule (kernels/flight.py; default: what the
+simulation would choose for R and L).
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=4)
     ap.add_argument("--launches", type=int, default=30, help="flight: launches of 8 steps")
+    ap.add_argument("--schedule", choices=["replicas", "rows"], default=None)
     args = ap.parse_args()
 
     from tiheap import backend
@@ -50,18 +56,22 @@ def main() -> int:
     from tiheap.batch import Batch
     from tiheap.kernels import flight, observe
     from tiheap.params import Params
+    from tiheap.simulation import flight_schedule
 
     A, B = load(args.a, "ab_a"), load(args.b, "ab_b")
     p = Params(L=args.L, gamma=10.0, seed=0, shakes=1)
     batch = Batch([p.replace(seed=s) for s in range(args.R)])
     s = batch.state
+    s.schedule = args.schedule or flight_schedule(s)
     if args.kind == "avalanche":
         flight.launch(s, 1, p.xi, p.n0sq, p.n1sq)
         step = 0
         while s.flying_total[None] > 0:
-            flight.steps(s, 8, step, p.dt, p.nu, 1, p.xi, p.n0sq, p.n1sq)
+            flight.steps_replicas(s, 4, step, p.dt, p.nu, p.xi, p.n0sq, p.n1sq)
             step += 8
+        flight.land_hops(s)
     nq0 = s.nq.to_numpy()
+    aval = (p.slope_c, p.slope_stop**2, p.beta, p.eta * p.avalanche_dt)
 
     def run(mod):
         s.nq.from_numpy(nq0)
@@ -69,17 +79,20 @@ def main() -> int:
         t = time.perf_counter()
         if args.kind == "flight":
             mod.launch(s, 1, p.xi, p.n0sq, p.n1sq)
+            steps = mod.steps_rows if s.schedule == "rows" else mod.steps_replicas
             for n in range(args.launches):
-                mod.steps(s, 8, 8 * n, p.dt, p.nu, 1, p.xi, p.n0sq, p.n1sq)
+                steps(s, 4, 8 * n, p.dt, p.nu, p.xi, p.n0sq, p.n1sq)
             s.flying_total[None]  # wait for the device
         else:
             mod.reset(s)
-            while True:
-                for _ in range(4):
-                    mod.sweep_pair(s, p.slope_c, p.slope_stop**2, p.beta,
-                                   p.eta * p.avalanche_dt)
-                if s.unrelaxed[None] == 0:
-                    break
+            done = 0
+            while s.unrelaxed[None] > 0:
+                if s.schedule == "rows":
+                    mod.sweeps_rows(s, 4, done, *aval)
+                else:
+                    mod.sweeps_replicas(s, 4, *aval)
+                done += 8
+            mod.finish(s)
         return time.perf_counter() - t, s.nq.to_numpy(), s.h.to_numpy().view(np.uint32)
 
     run(A)

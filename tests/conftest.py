@@ -123,10 +123,11 @@ def set_replica(s, p: Params) -> None:
 def _scatter_kernel(s: ti.template(), pending: ti.types.ndarray(dtype=ti.i32, ndim=2),
                     rmax: ti.types.ndarray(dtype=ti.f32, ndim=2),
                     nbounce: ti.types.ndarray(dtype=ti.i32, ndim=2), shake: ti.i32):
+    for r in s.seed:
+        s.hop_key[r] = hop.shake_key(s, r, shake)
     for i, j in ti.ndrange(pending.shape[0], pending.shape[1]):
         if pending[i, j] > 0:
-            hops = hop.scatter(s, 0, i, j, pending[i, j], rmax[i, j], nbounce[i, j], shake,
-                               s.nq)
+            hops = hop.scatter(s, 0, i, j, pending[i, j], rmax[i, j], nbounce[i, j], s.nq)
             ti.atomic_add(s.row_hops[0, i], hops)
 
 

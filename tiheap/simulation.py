@@ -179,7 +179,7 @@ def advance(state, p: Params, k: int, lap=None) -> np.ndarray:
                 f"shake {k}: {_which(state, flying)}flight still going after "
                 f"t = {step * p.dt:g} U0/g (max_flight_time); nu or gamma may be too large",
                 replica=_first(flying))
-        kernel(state, per_launch // 2, step, p.dt, p.nu, k, p.xi, p.n0sq, p.n1sq)
+        kernel(state, per_launch // 2, step, p.dt, p.nu, p.xi, p.n0sq, p.n1sq)
         step += per_launch
     flight.land_hops(state)
     steps_taken = state.steps_needed.to_numpy().astype(np.int64)

@@ -90,6 +90,7 @@ class State:
         self.t_settle = ti.field(ti.f32, R)  # time of the last settling this shake
         self.steps_needed = ti.field(ti.i32, R)  # RK4 steps until the last settling
         self.rmax_max = ti.field(ti.f32, R)  # largest hop range this shake
+        self.hop_key = ti.field(ti.u32, R)  # the shake's part of every hop's RNG key
         self.active = ti.field(ti.i32, R)  # 1 if a face is steeper than the stop slope
         self.relaxed = ti.field(ti.i32, R)  # 1 once a sweep found no steep face
         self.sweeps = ti.field(ti.i32, R)  # avalanche sweeps done this shake

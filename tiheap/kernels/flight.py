@@ -91,7 +91,7 @@ def _land_fraction(h0: ti.f32, m0: ti.f32, h1: ti.f32, m1: ti.f32) -> ti.f32:
 
 @ti.func
 def _land(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, u0: ti.f32, h0: ti.f32,
-          step: ti.i32, dt: ti.f32, shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32,
+          step: ti.i32, dt: ti.f32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32,
           uo: ti.template(), ho: ti.template(), fo: ti.template(),
           target: ti.template()) -> ti.i32:
     """Site (i, j) went from (u0, h0) to the (u1, h1 < 0) now in `uo`, `ho`: it
@@ -101,7 +101,7 @@ def _land(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, u0: ti.f32, h0: ti.
     th = _land_fraction(h0, dt * u0, h1, dt * u1)
     u_land = u0 + th * (u1 - u0)
     t_event = (ti.cast(step, ti.f32) + th) * dt
-    return hop.rebound(s, r, i, j, ti.abs(u_land), (1.0 - th) * dt, t_event, step, shake,
+    return hop.rebound(s, r, i, j, ti.abs(u_land), (1.0 - th) * dt, t_event, step,
                        xi, n0sq, n1sq, uo, ho, fo, target)
 
 
@@ -120,12 +120,13 @@ def launch(s: ti.template(), shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f
         s.t_settle[r] = 0.0
         s.steps_needed[r] = 0
         s.rmax_max[r] = 0.0
+        s.hop_key[r] = hop.shake_key(s, r, shake)
     for r, i in s.row_bounces:
         s.row_bounces[r, i] = 0
         s.row_hops[r, i] = 0
     for r, i, j in s.nq:
         s.nbounce[r, i, j] = 0
-        hop.rebound(s, r, i, j, s.gamma[r], 0.0, 0.0, -1, shake, xi, n0sq, n1sq,
+        hop.rebound(s, r, i, j, s.gamma[r], 0.0, 0.0, -1, xi, n0sq, n1sq,
                     s.u, s.h, s.flying, s.inc1)
     count_flying(s)
 
@@ -268,7 +269,7 @@ def _stage4(s: ti.template(), hi: ti.template(), uo: ti.template(), ho: ti.templ
 @ti.func
 def _bounce_row(s: ti.template(), hi: ti.template(), uo: ti.template(), ho: ti.template(),
                 fo: ti.template(), target: ti.template(), r: ti.i32, b: ti.i32, t: ti.i32,
-                step: ti.i32, dt: ti.f32, shake: ti.i32, xi: ti.f32, n0sq: ti.f32,
+                step: ti.i32, dt: ti.f32, xi: ti.f32, n0sq: ti.f32,
                 n1sq: ti.f32) -> ti.i32:
     """Bounce the landers of row t (a few per row); returns how many settled."""
     L = ti.static(s.nq.shape[1])
@@ -277,13 +278,13 @@ def _bounce_row(s: ti.template(), hi: ti.template(), uo: ti.template(), ho: ti.t
     for j in range(L):
         if fo[r, t, j] != 0 and ho[r, t, j] < 0.0:
             settled += 1 - _land(s, r, t, j, s.ring_u[r, b, uc, j + 1], hi[r, t, j], step, dt,
-                                 shake, xi, n0sq, n1sq, uo, ho, fo, target)
+                                 xi, n0sq, n1sq, uo, ho, fo, target)
     return settled
 
 
 @ti.func
 def _advance_rows(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32, i0: ti.i32,
-                  i1: ti.i32, step: ti.i32, dt: ti.f32, nu: ti.f32, shake: ti.i32, xi: ti.f32,
+                  i1: ti.i32, step: ti.i32, dt: ti.f32, nu: ti.f32, xi: ti.f32,
                   n0sq: ti.f32, n1sq: ti.f32) -> ti.i32:
     """RK4 step `step` of rows i0..i1-1 of replica r, with the ring buffers of block b.
     Returns how many of those sites fly at its end."""
@@ -310,14 +311,14 @@ def _advance_rows(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32,
             fl = _stage4(s, hi, uo, ho, fo, fold, r, b, row, nu, sixth)
             flying += fl[0]
             if fl[1] > 0:
-                flying -= _bounce_row(s, hi, uo, ho, fo, target, r, b, row, step, dt, shake,
-                                      xi, n0sq, n1sq)
+                flying -= _bounce_row(s, hi, uo, ho, fo, target, r, b, row, step, dt, xi,
+                                      n0sq, n1sq)
     return flying
 
 
 @ti.kernel
 def steps_rows(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f32, nu: ti.f32,
-               shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+               xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
     """2 npairs RK4 steps from step index `step0`, one pass each: every (replica,
     row block) is a task. Replicas in which nothing flew at the start are skipped."""
     L = ti.static(s.nq.shape[1])
@@ -327,8 +328,8 @@ def steps_rows(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f3
         for r, b in ti.ndrange(s.seed.shape[0], nb):
             if s.busy[r] != 0:
                 s.block_flying[r, b] = _advance_rows(
-                    s, k % 2, r, b, b * L // nb, (b + 1) * L // nb, step0 + k, dt, nu, shake,
-                    xi, n0sq, n1sq)
+                    s, k % 2, r, b, b * L // nb, (b + 1) * L // nb, step0 + k, dt, nu, xi,
+                    n0sq, n1sq)
     for _ in range(1):  # one task: the totals of the blocks
         s.flying_total[None] = 0
         for r in range(s.seed.shape[0]):
@@ -342,7 +343,7 @@ def steps_rows(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f3
 
 @ti.kernel
 def steps_replicas(s: ti.template(), npairs: ti.i32, step0: ti.i32, dt: ti.f32, nu: ti.f32,
-                   shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+                   xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
     """Up to 2 npairs RK4 steps from step index `step0`: each replica is one task
     that steps its whole lattice until nothing flies (no hand-off between steps)."""
     L = ti.static(s.nq.shape[1])
@@ -353,8 +354,8 @@ def steps_replicas(s: ti.template(), npairs: ti.i32, step0: ti.i32, dt: ti.f32, 
             p = 0
             while p < npairs and flying > 0:
                 k = step0 + 2 * p
-                _advance_rows(s, 0, r, 0, 0, L, k, dt, nu, shake, xi, n0sq, n1sq)
-                flying = _advance_rows(s, 1, r, 0, 0, L, k + 1, dt, nu, shake, xi, n0sq, n1sq)
+                _advance_rows(s, 0, r, 0, 0, L, k, dt, nu, xi, n0sq, n1sq)
+                flying = _advance_rows(s, 1, r, 0, 0, L, k + 1, dt, nu, xi, n0sq, n1sq)
                 p += 1
             s.flying_count[r] = flying
             s.busy[r] = 1 if flying > 0 else 0
@@ -390,7 +391,7 @@ def _site_stage_mid(s: ti.template(), ui: ti.template(), src: ti.template(), dst
 
 @ti.kernel
 def steps_sites(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f32, nu: ti.f32,
-                shake: ti.i32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+                xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
     """2 npairs RK4 steps from step index `step0`, one thread per site and four
     passes per step (stage 4 also folds the previous hops and bounces)."""
     half = 0.5 * dt
@@ -422,6 +423,6 @@ def steps_sites(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f
                 fo[r, i, j] = ti.cast(fl, ti.i8)
                 _fold(s, fold, r, i, j)
                 if fl and h1 < 0.0:
-                    _land(s, r, i, j, u0, h0, step0 + k, dt, shake, xi, n0sq, n1sq,
+                    _land(s, r, i, j, u0, h0, step0 + k, dt, xi, n0sq, n1sq,
                           uo, ho, fo, target)
     count_flying(s)

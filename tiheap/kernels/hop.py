@@ -23,13 +23,29 @@ MAX_ATTEMPTS = 64  # rejection-sampling attempts for a direction (P(fail) ~ 1e-4
 
 
 @ti.func
+def shake_key(s: ti.template(), r: ti.i32, shake: ti.i32) -> ti.u32:
+    """The part of replica r's hop keys common to its whole shake (set once per
+    shake in `s.hop_key`, not hashed again at every bounce)."""
+    return rng.combine(rng.key(s.seed[r], ti.u32(rng.STREAM_HOP)), ti.cast(shake, ti.u32))
+
+
+@ti.func
+def _raise_to(f: ti.template(), r: ti.i32, x: ti.template()):
+    """f[r] = max(f[r], x). The plain read first skips the atomic (a compare-and-swap
+    loop for floats) when x is no larger: values only grow, so a stale read
+    only ever lets an atomic through."""
+    if x > f[r]:
+        ti.atomic_max(f[r], x)
+
+
+@ti.func
 def alpha(n: ti.f32, n0sq: ti.f32, n1sq: ti.f32) -> ti.f32:
     return n0sq / (n * n + n1sq)
 
 
 @ti.func
 def rebound(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, speed: ti.f32, tau: ti.f32,
-            t_event: ti.f32, step: ti.i32, shake: ti.i32, xi: ti.f32, n0sq: ti.f32,
+            t_event: ti.f32, step: ti.i32, xi: ti.f32, n0sq: ti.f32,
             n1sq: ti.f32, uo: ti.template(), ho: ti.template(), fo: ti.template(),
             target: ti.template()) -> ti.i32:
     """Site (i, j) of replica r hits the plate with `speed` at time `t_event`, in RK4 step
@@ -49,8 +65,8 @@ def rebound(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, speed: ti.f32, ta
         fo[r, i, j] = ti.i8(0)
         ho[r, i, j] = 0.0
         uo[r, i, j] = 0.0
-        ti.atomic_max(s.t_settle[r], t_event)
-        ti.atomic_max(s.steps_needed[r], step + 1)  # steps 0..step were needed
+        _raise_to(s.t_settle, r, t_event)
+        _raise_to(s.steps_needed, r, step + 1)  # steps 0..step were needed
     else:
         flies = 1
         fo[r, i, j] = ti.i8(1)
@@ -59,18 +75,19 @@ def rebound(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, speed: ti.f32, ta
         nb = s.nbounce[r, i, j]  # index of this bounce (0: the launch): part of the RNG key
         s.nbounce[r, i, j] = nb + 1
         s.nq[r, i, j] = 0
-        hops = scatter(s, r, i, j, m, rmax, nb, shake, target)
+        hops = scatter(s, r, i, j, m, rmax, nb, target)
         ti.atomic_add(s.row_bounces[r, i], 1)
         ti.atomic_add(s.row_hops[r, i], hops)
-        ti.atomic_max(s.rmax_max[r], rmax)
+        _raise_to(s.rmax_max, r, rmax)
     return flies
 
 
 @ti.func
 def scatter(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, m: ti.i32, rmax: ti.f32,
-            nb: ti.i32, shake: ti.i32, target: ti.template()) -> ti.i32:
+            nb: ti.i32, target: ti.template()) -> ti.i32:
     """Add the m quanta leaving site (i, j) of replica r at its bounce number nb to
     `target` in packets; returns the number of hops (packets that left the site).
+    `s.hop_key[r]` must hold `shake_key` of the shake.
 
     Displacement: R uniform in [0, Rmax) and a uniformly random direction,
     each component of (R cos phi, R sin phi) truncated toward zero. The
@@ -81,10 +98,8 @@ def scatter(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, m: ti.i32, rmax: 
     hops = 0
     if m > 0:
         L = s.nq.shape[1]
-        seed_key = rng.key(s.seed[r], ti.u32(rng.STREAM_HOP))
-        k = rng.combine(rng.combine(seed_key, ti.cast(shake, ti.u32)),
-                        ti.cast(i * L + j, ti.u32))
-        k = rng.combine(k, ti.cast(nb, ti.u32))
+        k = rng.combine(rng.combine(s.hop_key[r], ti.cast(i * L + j, ti.u32)),
+                        ti.cast(nb, ti.u32))
         npackets = m // Q + 1
         left = m - (npackets - 1) * Q
         for p in range(npackets):
