@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 
-def ensemble_lnV(L: int, seeds: int, shakes: int, gamma: float, dt: float,
+def ensemble_lnV(L: int, seeds: range, shakes: int, gamma: float, dt: float,
                  avalanche_dt: float, max_sweeps: int) -> tuple[np.ndarray, float, float]:
     """ln V(k), k = 0..K, of each seed (seeds x (K + 1)), the wall time and the
     mean sweeps per shake."""
@@ -34,7 +34,7 @@ def ensemble_lnV(L: int, seeds: int, shakes: int, gamma: float, dt: float,
     from tiheap.params import Params
 
     params = [Params(L=L, gamma=gamma, seed=s, shakes=shakes, dt=dt, avalanche_dt=avalanche_dt,
-                     max_sweeps=max_sweeps) for s in range(seeds)]
+                     max_sweeps=max_sweeps) for s in seeds]
     t = time.perf_counter()
     with Batch(params) as batch:
         records = batch.run()
@@ -48,31 +48,38 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--L", type=int, default=64)
     ap.add_argument("--seeds", type=int, default=64)
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds first..first+S-1")
     ap.add_argument("--shakes", type=int, default=30)
     ap.add_argument("--gamma", type=float, default=10.0)
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--ks", type=int, nargs="+", default=[1, 2, 5, 10, 20, 30])
     ap.add_argument("--max-sweeps", type=int, default=100_000)
+    ap.add_argument("--pairs", nargs="+", default=None, metavar="DT:AVALANCHE_DT",
+                    help="the (dt, avalanche_dt) pairs to compare with the default "
+                    "(default: 0.01:0.1 0.04:0.1 0.02:0.05 0.02:0.025 0.04:0.05)")
     args = ap.parse_args()
 
     from tiheap import backend
 
     backend.init("cpu", args.threads)
     default = (0.02, 0.1)
-    configs = [default, (0.01, 0.1), (0.04, 0.1), (0.02, 0.05), (0.02, 0.025), (0.04, 0.05)]
+    pairs = args.pairs or ["0.01:0.1", "0.04:0.1", "0.02:0.05", "0.02:0.025", "0.04:0.05"]
+    configs = [default] + [tuple(float(x) for x in c.split(":")) for c in pairs]
     ks = [k for k in args.ks if k <= args.shakes]
     from tiheap.errors import SimulationGuardError
 
     results = {}
     for dt, adt in configs:
         try:
-            results[(dt, adt)] = ensemble_lnV(args.L, args.seeds, args.shakes, args.gamma, dt,
+            seeds = range(args.first_seed, args.first_seed + args.seeds)
+            results[(dt, adt)] = ensemble_lnV(args.L, seeds, args.shakes, args.gamma, dt,
                                               adt, args.max_sweeps)
         except SimulationGuardError as e:
             print(f"dt = {dt}, avalanche_dt = {adt}: {e}", flush=True)
     base = results[default][0]
     n = np.sqrt(args.seeds)
-    print(f"L = {args.L}, gamma = {args.gamma}, {args.seeds} seeds, K = {args.shakes}. Default "
+    print(f"L = {args.L}, gamma = {args.gamma}, seeds {args.first_seed}.."
+          f"{args.first_seed + args.seeds - 1}, K = {args.shakes}. Default "
           f"(dt = {default[0]}, avalanche_dt = {default[1]}): mean ln V +- se. Others: mean ln V "
           f"minus the default's, z_ens (independent ensembles), z_pair (equal seeds)")
     print(f"{'dt':>6} {'aval_dt':>7} {'wall s':>7} {'sweeps':>7} "

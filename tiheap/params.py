@@ -85,7 +85,7 @@ class Params:
     shakes: int = 50
     seed: int = 0
     # Numerical parameters (not in MODEL.md's table; see docs/model.md).
-    dt: float = 0.02
+    dt: float = 0.04  # chosen by scripts/step_convergence.py (docs/model.md)
     avalanche_dt: float = 0.1
     max_sweeps: int = 1_000_000
     max_flight_time: float = 1.0e4
@@ -229,7 +229,8 @@ def _validate(p: Params) -> None:
     # Landing is found inside a step; a step must be short against the
     # shortest flight that still moves mass, 2 u_min/g with xi u_min^2 = 1.
     need(p.dt <= 0.1 * 2.0 / math.sqrt(p.xi), f"dt must be <= {0.2 / math.sqrt(p.xi):.4g} "
-         f"(a tenth of the shortest flight that moves mass, 2/sqrt(xi)), got {p.dt}")
+         f"(a tenth of the shortest flight that moves mass, 2/sqrt(xi)), got {p.dt}; "
+         f"pass a smaller dt (the default 0.04 needs xi <= 25, grains of 0.24 mm or more)")
     need(0 < p.avalanche_dt * p.eta <= 0.125, f"eta*avalanche_dt must be in (0, 0.125] for "
          f"a stable avalanche sweep, got {p.eta * p.avalanche_dt:g}")
     need(p.max_sweeps >= 1, f"max_sweeps must be >= 1, got {p.max_sweeps}")

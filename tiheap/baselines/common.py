@@ -16,8 +16,9 @@ import numpy as np
 class Model:
     """Model parameters (MODEL.md's defaults) and the baselines' numerics.
 
-    `dt` is the RK4 step (half of tiheap's default 0.02: a baseline has no
-    reason to sit at the edge of accuracy).
+    `dt` is the RK4 step: 0.01, what the physicists' scripts of the speed issue
+    used (tiheap's default is 0.04, chosen by an ensemble convergence study,
+    docs/model.md; 0.02 and 0.01 give the same ensembles).
 
     `avalanche` chooses the relaxation scheme (both explicit, in flux form):
 
