@@ -210,14 +210,19 @@ def batch_ratio(L: int, R: int, shakes: int) -> dict:
             "same_result": bool(np.array_equal(np.stack(alone), together))}
 
 
+#: tiheap's step before the convergence study doubled it: the bench also times
+#: tiheap at this dt, for a comparison with the baselines at equal code quality.
+OLD_DT = 0.02
+
+
 def _tiheap_run(L: int, gamma: float, shakes: int, seed: int = 0,
-                threads: int | None = None) -> np.ndarray:
+                threads: int | None = None, **params) -> np.ndarray:
     """tiheap with the baselines' run() signature: V(k), k = 0..shakes (threads
     are those Taichi started with)."""
     from .params import Params
     from .simulation import Simulation
 
-    with Simulation(Params(L=L, gamma=gamma, seed=seed, shakes=shakes)) as sim:
+    with Simulation(Params(L=L, gamma=gamma, seed=seed, shakes=shakes, **params)) as sim:
         return np.array([r.V for r in sim.run()])
 
 
@@ -235,24 +240,34 @@ def baseline_ratios(Ls: list[int], threads: int | None, out=sys.stdout) -> dict:
     except ImportError as e:
         numba_script = None
         print(f"Numba baseline skipped: {e}", file=out)
+    from .params import Params
+
     rows = []
-    print("vs baselines (gamma = 10, seed 0; seconds per shake over the same shakes, a run "
-          "to the last minus a run to the first):", file=out)
-    print(f"{'L':>6} {'shakes':>7} {'tiheap':>8} {'Numba':>8} {'NumPy':>8} "
-          f"{'tiheap vs Numba':>15} {'tiheap vs NumPy':>15}", file=out)
+    dt = Params().dt
+    print(f"vs baselines (gamma = 10, seed 0; seconds per shake over the same shakes, a run "
+          f"to the last minus a run to the first; tiheap at its dt = {dt:g} and at "
+          f"dt = {OLD_DT:g}, the baselines at dt = 0.01, float64):", file=out)
+    print(f"{'L':>6} {'shakes':>7} {'tiheap':>8} {'dt=' + str(OLD_DT):>8} {'Numba':>8} "
+          f"{'NumPy':>8} {'tiheap vs Numba':>15} {'tiheap vs NumPy':>15} "
+          f"{'(dt=' + str(OLD_DT) + ' vs Numba)':>20}", file=out)
     for L in Ls:
         first, last = baseline_window(L)
-        row = {"L": L, "first": first, "last": last}
+        row = {"L": L, "first": first, "last": last, "dt": dt}
+        _tiheap_run(L, 10.0, 1)  # compile at this L (the kernels are specialised per shape)
         row["tiheap_s"] = common.seconds_per_shake(_tiheap_run, L, 10.0, first, last)
+        row["tiheap_old_dt_s"] = common.seconds_per_shake(_tiheap_run, L, 10.0, first, last,
+                                                          dt=OLD_DT)
         row["numba_s"] = (numba_script.seconds_per_shake(L, 10.0, first, last, threads=threads)
                           if numba_script else float("nan"))
         row["numpy_s"] = numpy_script.seconds_per_shake(L, 10.0, first, last)
         row["vs_numba"] = row["numba_s"] / row["tiheap_s"]
         row["vs_numpy"] = row["numpy_s"] / row["tiheap_s"]
+        row["old_dt_vs_numba"] = row["numba_s"] / row["tiheap_old_dt_s"]
         rows.append(row)
-        print(f"{L:>6} {first + 1:>3}-{last:<3} {row['tiheap_s']:>8.3f} {row['numba_s']:>8.3f} "
-              f"{row['numpy_s']:>8.2f} {row['vs_numba']:>14.2f}x {row['vs_numpy']:>14.1f}x",
-              file=out, flush=True)
+        print(f"{L:>6} {first + 1:>3}-{last:<3} {row['tiheap_s']:>8.3f} "
+              f"{row['tiheap_old_dt_s']:>8.3f} {row['numba_s']:>8.3f} {row['numpy_s']:>8.2f} "
+              f"{row['vs_numba']:>14.2f}x {row['vs_numpy']:>14.1f}x "
+              f"{row['old_dt_vs_numba']:>19.2f}x", file=out, flush=True)
     return {"rows": rows}
 
 
