@@ -153,12 +153,19 @@ def count_flying(s: ti.template()):
             if s.flying[r, i, j] != 0:
                 c += 1
         s.row_flying[r, i] = c
-    for _ in range(1):  # one task (each top-level statement would be a pass)
+    _tally_flying(s, s.row_flying)
+
+
+@ti.func
+def _tally_flying(s: ti.template(), parts: ti.template()):
+    """flying_count, busy and flying_total from per-part counts parts[r, :] (rows
+    or row blocks), in one task (each top-level statement would be a pass)."""
+    for _ in range(1):
         s.flying_total[None] = 0
         for r in range(s.seed.shape[0]):
             c = 0
-            for i in range(L):
-                c += s.row_flying[r, i]
+            for x in range(parts.shape[1]):
+                c += parts[r, x]
             s.flying_count[r] = c
             s.busy[r] = 1 if c > 0 else 0
             s.flying_total[None] += c
@@ -330,15 +337,7 @@ def steps_rows(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f3
                 s.block_flying[r, b] = _advance_rows(
                     s, k % 2, r, b, b * L // nb, (b + 1) * L // nb, step0 + k, dt, nu, xi,
                     n0sq, n1sq)
-    for _ in range(1):  # one task: the totals of the blocks
-        s.flying_total[None] = 0
-        for r in range(s.seed.shape[0]):
-            c = 0
-            for b in range(nb):
-                c += s.block_flying[r, b]
-            s.flying_count[r] = c
-            s.busy[r] = 1 if c > 0 else 0
-            s.flying_total[None] += c
+    _tally_flying(s, s.block_flying)
 
 
 @ti.kernel
