@@ -1,7 +1,8 @@
 """tiheap: a simulator of vertically shaken granular layers on Taichi.
 
 Public API: `Params` (the run description), `Simulation` (owns the shake loop),
-`init` (choose the Taichi arch once per process).
+`Batch` (R runs advanced together), `open_sweep` (a sweep store as an xarray
+Dataset; needs no Taichi), `init` (choose the Taichi arch once per process).
 """
 
 from .backend import init
@@ -9,14 +10,17 @@ from .params import Params
 
 __version__ = "0.1.0"
 
-__all__ = ["Params", "Simulation", "init", "__version__"]
+__all__ = ["Batch", "Params", "Simulation", "init", "open_sweep", "__version__"]
+
+#: Lazy names and their modules: Simulation and Batch pull in Taichi, open_sweep
+#: xarray and zarr; importing them on first use keeps `import tiheap` (and the
+#: analysis code) fast and usable without either.
+_LAZY = {"Simulation": ".simulation", "Batch": ".batch", "open_sweep": ".sweep.dataset"}
 
 
 def __getattr__(name: str):
-    # Simulation pulls in Taichi; import it lazily so that `tiheap.params`
-    # and the analysis code stay usable (and fast to import) without it.
-    if name == "Simulation":
-        from .simulation import Simulation
+    if name in _LAZY:
+        import importlib
 
-        return Simulation
-    raise AttributeError(name)
+        return getattr(importlib.import_module(_LAZY[name], __name__), name)
+    raise AttributeError(f"module 'tiheap' has no attribute {name!r}")

@@ -1,0 +1,32 @@
+"""The top-level names of the package: what `import tiheap` promises."""
+
+import subprocess
+import sys
+
+import tiheap
+
+
+def test_open_sweep_at_top_level_needs_no_taichi():
+    """`tiheap.open_sweep` is the sweep reader, and getting it imports neither
+    Taichi nor the kernels (a fresh interpreter: this one already has Taichi)."""
+    code = ("import sys, tiheap; f = tiheap.open_sweep; "
+            "print(f.__module__, 'taichi' in sys.modules, 'tiheap.kernels' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["tiheap.sweep.dataset", "False", "False"]
+
+
+def test_lazy_names_are_the_classes_and_unknown_names_raise():
+    from tiheap.batch import Batch
+    from tiheap.simulation import Simulation
+    from tiheap.sweep import open_sweep
+
+    assert tiheap.Batch is Batch and tiheap.Simulation is Simulation
+    assert tiheap.open_sweep is open_sweep
+    assert set(tiheap.__all__) >= {"Batch", "Params", "Simulation", "init", "open_sweep"}
+    try:
+        tiheap.no_such_name  # noqa: B018
+    except AttributeError as e:
+        assert "no_such_name" in str(e)
+    else:
+        raise AssertionError("an unknown name did not raise AttributeError")
