@@ -56,13 +56,13 @@ def main() -> int:
     from tiheap.batch import Batch
     from tiheap.kernels import flight, observe
     from tiheap.params import Params
-    from tiheap.simulation import flight_schedule
+    from tiheap.simulation import kernel_schedule
 
     A, B = load(args.a, "ab_a"), load(args.b, "ab_b")
     p = Params(L=args.L, gamma=10.0, seed=0, shakes=1)
     batch = Batch([p.replace(seed=s) for s in range(args.R)])
     s = batch.state
-    s.schedule = args.schedule or flight_schedule(s)
+    s.schedule = args.schedule or kernel_schedule(s)
     if args.kind == "avalanche":
         flight.launch(s, 1, p.xi, p.n0sq, p.n1sq)
         step = 0

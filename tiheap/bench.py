@@ -94,7 +94,7 @@ def workload(L: int, shakes: int):
 
 def bench_L(L: int, shakes: int, repeats: int) -> dict:
     """Time `repeats` runs of the first `shakes` shakes at side L."""
-    from .simulation import STEPS_PER_LAUNCH, Simulation, flight_schedule
+    from .simulation import STEPS_PER_LAUNCH, Simulation, kernel_schedule
 
     p = workload(L, shakes)
     t = time.perf_counter()
@@ -110,7 +110,7 @@ def bench_L(L: int, shakes: int, repeats: int) -> dict:
             wall = time.perf_counter() - t
             ph = dict(sim.phase_seconds)
             bytes_per_site = sim.state.bytes_per_site()
-            schedule = flight_schedule(sim.state)
+            schedule = kernel_schedule(sim.state)
         # Steps executed: a launch's steps are rounded up to the launch (a
         # replica task stops after the pair in which its flight ended).
         per = 2 if schedule == "replicas" else STEPS_PER_LAUNCH[schedule]

@@ -100,8 +100,11 @@ def relax(state, params: Params, pairs_per_check: int | None = None,
     from .kernels import avalanche
 
     p = params
-    schedule = flight_schedule(state)
-    per_check = pairs_per_check or SWEEP_PAIRS_PER_CHECK[schedule]
+    schedule = kernel_schedule(state)
+    # Never more pairs between checks than max_sweeps allows, so the guard bites
+    # where it says.
+    per_check = pairs_per_check or min(SWEEP_PAIRS_PER_CHECK[schedule],
+                                       -(-p.max_sweeps // 2))
     per_launch = 1 if on_pair is not None or schedule == "sites" else per_check
     args = (p.slope_c, p.slope_stop**2, p.beta, p.eta * p.avalanche_dt)
     avalanche.reset(state)
@@ -168,8 +171,11 @@ def advance(state, p: Params, k: int, lap=None) -> np.ndarray:
     t_launch = lap("launch", t0)
     step = 0
     max_steps = math.ceil(p.max_flight_time / p.dt)
-    schedule = flight_schedule(state)
-    per_launch = STEPS_PER_LAUNCH[schedule]
+    schedule = kernel_schedule(state)
+    if schedule in ("rows", "sites"):
+        per_launch = STEPS_PER_LAUNCH[schedule]  # unrolled: one compiled size
+    else:  # no more steps between checks than max_flight_time allows (even: pairs)
+        per_launch = min(STEPS_PER_LAUNCH[schedule], max(2, max_steps + max_steps % 2))
     kernel = {"rows": flight.steps_rows, "replicas": flight.steps_replicas,
               "sites": flight.steps_sites}[schedule]
     while state.flying_total[None] > 0:
@@ -189,13 +195,13 @@ def advance(state, p: Params, k: int, lap=None) -> np.ndarray:
     return steps_taken
 
 
-def flight_schedule(state) -> str:
-    """How the flight's steps are cut into tasks (kernels/flight.py): "sites" on a
-    GPU; on a CPU "replicas" (a replica per task, all its steps in it) when each
-    thread has few sites or at least one whole replica to itself, else "rows"
-    (row blocks, a pass per step). All give the same bits; `state.schedule`
-    overrides the choice."""
-    if getattr(state, "schedule", None):
+def kernel_schedule(state) -> str:
+    """How the flight's steps and the avalanche's sweeps are cut into tasks
+    (kernels/flight.py): "sites" on a GPU; on a CPU "replicas" (a replica per
+    task, all its steps or sweeps in it) when each thread has few sites or at
+    least one whole replica to itself, else "rows" (row blocks, a pass per step
+    or sweep). All give the same bits; `state.schedule` overrides the choice."""
+    if state.schedule:
         return state.schedule
     if state.site_parallel:
         return "sites"
