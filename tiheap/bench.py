@@ -10,11 +10,18 @@ Effective bandwidth counts the bytes of the lattice fields each step or
 sweep must stream once per site (the row pipelines keep their ring rows in
 cache; kernels/flight.py):
 
-* flight, per site and RK4 step: read u, h, flying of one buffer and write
-  them to the other (18 B); the fold reads the scatter buffer and the density
-  and writes both (16 B): FLIGHT_BYTES_PER_SITE_STEP = 34.
+* flight, per site and RK4 step, CPU schedules: read u, h, flying of one
+  buffer and write them to the other (18 B); the fold reads the scatter buffer
+  and the density and writes both (16 B): 34 B. The GPU schedule ("sites")
+  streams its stage fields too: stage 1 reads u, flying and writes the stage
+  flag, two accumulators and a stage velocity (18 B); stages 2 and 3 read a
+  stage velocity, u, both accumulators and the flag and write the
+  accumulators and the next velocity (29 B each); stage 4 reads the last
+  velocity, u, h, the accumulators, the flag, the scatter buffer and the
+  density and writes u, h, flying, the density and the scatter buffer (46 B):
+  122 B.
 * avalanche, per site and sweep: read one density buffer, write the other:
-  8 B.
+  8 B; on the GPU a count pass reads it once more: 12 B.
 
 With `--baselines`, the same model written without tiheap (tiheap.baselines:
 a vectorized NumPy script and a Numba script) is timed in the same run, per
@@ -43,8 +50,8 @@ from pathlib import Path
 
 import numpy as np
 
-FLIGHT_BYTES_PER_SITE_STEP = 34
-AVALANCHE_BYTES_PER_SITE_SWEEP = 8
+FLIGHT_BYTES_PER_SITE_STEP = {"replicas": 34, "rows": 34, "sites": 122}
+AVALANCHE_BYTES_PER_SITE_SWEEP = {"replicas": 8, "rows": 8, "sites": 12}
 #: Shake windows (first, last) of the baseline comparison: the issue that asked
 #: for it timed shakes 6-15 at L = 128 and 2-4 at L = 512.
 BASELINE_WINDOWS = {128: (5, 15), 512: (1, 4)}
@@ -65,8 +72,8 @@ def numpy_copy_bandwidth(nbytes: int = 256 << 20, repeats: int = 5) -> float:
 def pass_overhead_us(passes: int = 30, launches: int = 50) -> float:
     """Microseconds per parallel pass of a kernel doing almost nothing: 30
     trivial passes over 1024 sites per launch. On a CPU this fixed cost per
-    pass (thread-pool dispatch) bounds small lattices: a flight step is 4-5
-    passes whatever L is."""
+    pass (thread-pool dispatch) is what the "replicas" schedule avoids and the
+    "rows" schedule pays once per step or sweep (kernels/flight.py)."""
     import taichi as ti
 
     f = ti.field(ti.f32, (1, 32, 32))
@@ -141,8 +148,10 @@ def bench_L(L: int, shakes: int, repeats: int) -> dict:
             "avalanche": med["avalanche"] / total,
             "observables/output": med["observe"] / total,
         },
-        "flight_GBps": sites * med["steps"] * FLIGHT_BYTES_PER_SITE_STEP / med["flight"] / 1e9,
-        "avalanche_GBps": (sites * med["sweeps"] * AVALANCHE_BYTES_PER_SITE_SWEEP
+        "schedule": schedule,
+        "flight_GBps": (sites * med["steps"] * FLIGHT_BYTES_PER_SITE_STEP[schedule]
+                        / med["flight"] / 1e9),
+        "avalanche_GBps": (sites * med["sweeps"] * AVALANCHE_BYTES_PER_SITE_SWEEP[schedule]
                            / med["avalanche"] / 1e9) if med["avalanche"] else 0,
         "flight_and_launch_s_per_shake": flight_s / shakes,
         "bytes_per_site": bytes_per_site,
