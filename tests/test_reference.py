@@ -403,6 +403,30 @@ def test_consecutive_shakes_bitwise(name):
         _compare_shake(sim, nq, stats, k)
 
 
+@pytest.mark.parametrize("schedule", SCHEDULES)
+def test_shakes_bitwise_in_every_schedule(schedule, pooled_state):
+    """Whole shakes (launch, flight, avalanche) of each kernel schedule against
+    the reference, on an L that is not a power of two (the wrap by select, and
+    3 row blocks of 4 rows for "rows"), with counters and the flight's steps."""
+    p = small_params(12, gamma=11.0, delta=0.4, seed=8)
+    s = pooled_state(p.L, schedule)
+    set_replica(s, p)
+    observe.init_layer(s)
+    nq = ref.init_layer(p)
+    np.testing.assert_array_equal(s.nq.to_numpy()[0], nq)
+    mass0 = simulation.mass_quanta(s)
+    for k in range(1, 4):
+        steps = simulation.advance(s, p, k)
+        rec = simulation.observe_replicas(s, k, mass0, steps, 0.0)[0]
+        nq, stats = ref.shake(nq, p, k)
+        np.testing.assert_array_equal(s.nq.to_numpy()[0], nq, err_msg=f"shake {k}")
+        assert (rec.bounces, rec.hops, rec.sweeps, rec.flight_steps) == (
+            stats.bounces, stats.hops, stats.sweeps, stats.steps)
+        assert f32_bits(rec.flight_time) == f32_bits(stats.t_settle)
+        assert np.all(s.inc0.to_numpy() == 0) and np.all(s.inc1.to_numpy() == 0)
+    assert stats.hops > 0 and stats.sweeps > 0
+
+
 def _landings_on_step_boundaries(dt: float, nsteps: int, span: int = 20):
     """Uniform layer, nu = 0: every site flies once for 2 u_r (u_r <= 0.81, so
     no second rebound reaches Rmax = 1). Scan the float32
