@@ -60,6 +60,29 @@ def test_default_run_writes_every_output(tmp_path):
     assert len(list((out / "frames").glob("*.png"))) == 51
 
 
+def test_small_grains_get_a_step_that_resolves_their_flights(tmp_path):
+    """--grain-diameter 0.2 mm makes xi = 29.8, where the default dt = 0.04 is
+    longer than a tenth of the shortest flight that moves mass: the run takes
+    the largest step that is (two digits), says so, and records it; a dt given
+    explicitly is still checked and refused in one line."""
+    import tomllib
+
+    out = tmp_path / "run"
+    r = tiheap("--grain-diameter", "0.2", "--L", "8", "--shakes", "1", "--movie", "none",
+               "--quiet", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "dt = 0.036 (the default 0.04 would not resolve" in r.stderr
+    assert tomllib.loads((out / "params.toml").read_text())["dt"] == 0.036
+    bad = tiheap("--grain-diameter", "0.2", "--dt", "0.04", "--L", "8", "--shakes", "1",
+                 "--movie", "none", "--quiet", "--out", str(tmp_path / "bad"))
+    assert bad.returncode == 2 and "dt must be <= 0.03664" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+    # Grains of 1 mm keep the default step, with nothing said.
+    ok = tiheap("--grain-diameter", "1", "--L", "8", "--shakes", "1", "--movie", "none",
+                "--quiet", "--out", str(tmp_path / "mm"))
+    assert ok.returncode == 0 and "dt =" not in ok.stderr
+
+
 def test_config_file_and_flag_override(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text("L = 16\nshakes = 3\ngamma = 9.0\n[run]\nmovie = \"mp4\"\nframe_every = 2\n")

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from .errors import UserError
-from .params import DOCS, Params, load_config, xi_from_grain_diameter
+from .params import DOCS, Params, default_dt, load_config, xi_from_grain_diameter
 
 SUBCOMMANDS = ("run", "resume", "bench", "reproduce", "sweep", "verify", "analyze", "movie")
 
@@ -181,6 +181,13 @@ def _params_and_options(args: argparse.Namespace):
         if args.xi is not None:
             raise UserError("give either --xi or --grain-diameter, not both")
         model["xi"] = xi_from_grain_diameter(args.grain_diameter)
+    xi = model.get("xi")
+    if "dt" not in model and isinstance(xi, int | float) and not isinstance(xi, bool) and xi > 0:
+        dt = default_dt(xi)
+        if dt != Params.dt:  # small grains: the default step would not resolve their flights
+            model["dt"] = dt
+            print(f"tiheap: dt = {dt:g} (the default {Params.dt:g} would not resolve the "
+                  f"shortest flights at xi = {xi:.4g})", file=sys.stderr)
     for key in ("arch", "threads", "out", "frame_every", "movie", "quiet", "checkpoint_every"):
         v = getattr(args, key)
         if v is not None:

@@ -37,6 +37,26 @@ QUANTA_PER_GRAIN = 1 << 16
 N_SITE_MAX = (2**31 - 1) / QUANTA_PER_GRAIN
 
 
+def dt_limit(xi: float) -> float:
+    """Largest valid RK4 step: a tenth of the shortest flight that still moves
+    mass, 2 u_min / g with xi u_min^2 = 1."""
+    return 0.1 * 2.0 / math.sqrt(xi)
+
+
+def default_dt(xi: float) -> float:
+    """The default dt (0.04), or below it, rounded down to two significant
+    digits, the largest step that resolves the shortest flights at this xi
+    (grains smaller than 0.24 mm)."""
+    dt = Params.dt
+    if not (math.isfinite(xi) and 0 < xi < 1e300):
+        return dt  # not an xi validation accepts: leave the refusal to it
+    limit = dt_limit(xi)
+    if dt <= limit or limit <= 0:
+        return dt
+    digits = 1 - math.floor(math.log10(limit))
+    return math.floor(limit * 10**digits) / 10**digits
+
+
 def xi_from_grain_diameter(d_mm: float) -> float:
     """Hop-range scale in lattice units for grains of diameter `d_mm` (mm)."""
     if isinstance(d_mm, bool) or not (isinstance(d_mm, int | float) and math.isfinite(d_mm)
@@ -228,9 +248,10 @@ def _validate(p: Params) -> None:
          f"nu*dt = {p.nu * p.dt:g}; lower dt")
     # Landing is found inside a step; a step must be short against the
     # shortest flight that still moves mass, 2 u_min/g with xi u_min^2 = 1.
-    need(p.dt <= 0.1 * 2.0 / math.sqrt(p.xi), f"dt must be <= {0.2 / math.sqrt(p.xi):.4g} "
+    need(p.dt <= dt_limit(p.xi), f"dt must be <= {dt_limit(p.xi):.4g} "
          f"(a tenth of the shortest flight that moves mass, 2/sqrt(xi)), got {p.dt}; "
-         f"pass a smaller dt (the default 0.04 needs xi <= 25, grains of 0.24 mm or more)")
+         f"pass a smaller dt (the default 0.04 needs xi <= 25, grains of 0.24 mm or more; "
+         f"`tiheap run` picks one itself when dt is not given)")
     need(0 < p.avalanche_dt * p.eta <= 0.125, f"eta*avalanche_dt must be in (0, 0.125] for "
          f"a stable avalanche sweep, got {p.eta * p.avalanche_dt:g}")
     need(p.max_sweeps >= 1, f"max_sweeps must be >= 1, got {p.max_sweeps}")

@@ -17,7 +17,7 @@ import numpy as np
 
 from . import backend
 from .errors import SimulationGuardError
-from .params import QUANTA_PER_GRAIN, Params
+from .params import N_SITE_MAX, QUANTA_PER_GRAIN, Params
 
 #: RK4 steps per kernel launch of each flight schedule (kernels/flight.py);
 #: the host checks `flying_total` after each launch. Steps after the last
@@ -241,12 +241,12 @@ def observe_replicas(state, k: int, mass0: np.ndarray | None, steps: np.ndarray 
             f"shake {k}: {_which(s, bad > 0)}{bad[r]} site(s) with NaN/inf height or velocity "
             f"or negative density, first at site ({i}, {j}): n = {a['n'][i, j]:g}, "
             f"h = {a['h'][i, j]:g}, u = {a['u'][i, j]:g}", replica=r)
-    big = nmax_q > 0.9 * (2**31 - 1)
+    big = nmax_q > 0.9 * N_SITE_MAX * QUANTA_PER_GRAIN
     if big.any():
         r = _first(big)
         raise SimulationGuardError(
             f"shake {k}: {_which(s, big)}a site holds {nmax_q[r] / QUANTA_PER_GRAIN:.0f} grains, "
-            f"close to the fixed-point limit of {(2**31 - 1) / QUANTA_PER_GRAIN:.0f}", replica=r)
+            f"close to the fixed-point limit of {N_SITE_MAX:.0f}", replica=r)
     if drift.any():
         r = _first(drift != 0)
         raise SimulationGuardError(
