@@ -203,7 +203,7 @@ def _face_kernel(dq: ti.types.ndarray(dtype=ti.i32, ndim=1),
                  sc: ti.f32, beta: ti.f32, edt: ti.f32):
     sc2 = sc * sc
     for t in range(dq.shape[0]):
-        q[t] = avalanche._face_quanta(dq[t], s2[t], sc, sc2, beta, edt)
+        q[t] = avalanche.face_flux(dq[t], s2[t], sc, sc2, beta, edt)
 
 
 def test_face_flux_bitwise():

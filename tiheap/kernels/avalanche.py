@@ -68,19 +68,22 @@ def face(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, axis: ti.template(),
     `axis`, from the neighbour to (i, j) (negative: the other way)."""
     L = ti.static(f.shape[1])
     dq = f[r, _shift(i, 1 - axis, L), _shift(j, axis, L)] - f[r, i, j]
-    return _face_quanta(dq, slope2(f, r, i, j, axis), sc, sc2, beta, edt)
+    return face_flux(dq, slope2(f, r, i, j, axis), sc, sc2, beta, edt)
 
 
 @ti.func
-def _face_quanta(dq: ti.i32, s2: ti.f32, sc: ti.f32, sc2: ti.f32, beta: ti.f32,
-                 edt: ti.f32) -> ti.i32:
-    q = 0
-    if s2 > sc2:
-        c = ti.min(edt * (beta * s2 - 1.0), 0.25 * (1.0 - sc / ti.sqrt(s2)))
-        q = ti.cast(c * ti.cast(ti.abs(dq), ti.f32), ti.i32)
-        if dq < 0:
-            q = -q
-    return q
+def face_flux(dq: ti.i32, s2: ti.f32, sc: ti.f32, sc2: ti.f32, beta: ti.f32,
+              edt: ti.f32) -> ti.i32:
+    """Quanta moved across a face with quanta difference dq and squared slope s2:
+    sign(dq) trunc(c |dq|) where s2 > sc2, else 0. Written with selects, not
+    branches, so that the row loops that call it stay vector code (the flat
+    faces' lanes compute a harmless value that is thrown away)."""
+    steep = s2 > sc2
+    s2s = ti.select(steep, s2, 1.0)
+    c = ti.min(edt * (beta * s2s - 1.0), 0.25 * (1.0 - sc / ti.sqrt(s2s)))
+    q = ti.cast(c * ti.cast(ti.abs(dq), ti.f32), ti.i32)
+    q = ti.select(dq < 0, -q, q)
+    return ti.select(steep, q, 0)
 
 
 @ti.func
@@ -170,18 +173,6 @@ def finish(s: ti.template()):
 # LLVM vectorises. The sweep computes its output while it looks for a steep face
 # in its input; if there was none the output is discarded (the input is the
 # result), which is the rule above, in one pass instead of two.
-
-
-@ti.func
-def face_flux(dq: ti.i32, s2: ti.f32, sc: ti.f32, sc2: ti.f32, beta: ti.f32,
-              edt: ti.f32) -> ti.i32:
-    """_face_quanta without branches: the same operations on steep faces, 0 elsewhere."""
-    steep = s2 > sc2
-    s2s = ti.select(steep, s2, 1.0)
-    c = ti.min(edt * (beta * s2s - 1.0), 0.25 * (1.0 - sc / ti.sqrt(s2s)))
-    q = ti.cast(c * ti.cast(ti.abs(dq), ti.f32), ti.i32)
-    q = ti.select(dq < 0, -q, q)
-    return ti.select(steep, q, 0)
 
 
 @ti.func

@@ -5,8 +5,9 @@ du/dt = nu Lap(u) - g, dh/dt = u (g = 1). Sites on the plate keep h = u = 0
 and enter the flight only when the coupling pulls them up (du/dt > 0 at the
 start of a step). A flying site whose step ends below the plate landed in
 that step: the landing instant is the root of the cubic Hermite interpolant
-of h (exact for a ballistic arc; safeguarded Newton), the landing speed is interpolated linearly
-(also exact for a ballistic arc), and the site bounces there (hop.rebound).
+of h (exact for a ballistic arc; found by safeguarded Newton), the landing
+speed is interpolated linearly (also exact for a ballistic arc), and the site
+bounces there (hop.rebound).
 
 One RK4 step reads (u, h, flying) from one buffer and writes the other, so a
 step never reads what it writes and its sites can be computed in any order
