@@ -43,26 +43,11 @@ class State:
         # Work space: the avalanche's second buffer, the last good density.
         self.nq2 = ti.field(ti.i32, shape)
         self.nq_prev = ti.field(ti.i32, shape)  # density after the last good shake
-        # The CPU flight pipelines rows through small ring buffers, per row block
-        # (padded rows for the stencils); the GPU flight needs whole stage fields.
+        # The CPU schedules pipeline rows through small ring buffers, per row
+        # block (padded rows for the stencils); the GPU schedule needs whole
+        # stage fields instead. Each State gets only the ones it uses.
         nb = self.blocks = blocks or row_blocks(L)
         self.schedule: str | None = None  # set to force a schedule (tests, benchmarks)
-        self.ring_u = ti.field(ti.f32, (R, nb, 8, L + 2))
-        self.ring_s1 = ti.field(ti.f32, (R, nb, 4, L + 2))
-        self.ring_s2 = ti.field(ti.f32, (R, nb, 4, L + 2))
-        self.ring_s3 = ti.field(ti.f32, (R, nb, 4, L + 2))
-        self.ring_au = ti.field(ti.f32, (R, nb, 4, L))
-        self.ring_ah = ti.field(ti.f32, (R, nb, 4, L))
-        self.ring_fly = ti.field(ti.i32, (R, nb, 4, L))
-        self.block_flying = ti.field(ti.i32, (R, nb))
-        # The CPU avalanche's rows: quanta and densities of three rows (padded),
-        # x-face fluxes of two rows, y-face fluxes of one; steep flags per block
-        # for the last two sweeps.
-        self.av_q = ti.field(ti.i32, (R, nb, 4, L + 2))
-        self.av_n = ti.field(ti.f32, (R, nb, 4, L + 2))
-        self.av_fx = ti.field(ti.i32, (R, nb, 2, L))
-        self.av_fy = ti.field(ti.i32, (R, nb, L + 2))
-        self.av_steep = ti.field(ti.i32, (R, 2, nb))
         self.site_parallel = site_parallel
         if site_parallel:
             self.ua = ti.field(ti.f32, shape)
@@ -70,6 +55,23 @@ class State:
             self.acc_u = ti.field(ti.f32, shape)
             self.acc_h = ti.field(ti.f32, shape)
             self.stage_fly = ti.field(ti.i8, shape)
+        else:
+            self.ring_u = ti.field(ti.f32, (R, nb, 8, L + 2))
+            self.ring_s1 = ti.field(ti.f32, (R, nb, 4, L + 2))
+            self.ring_s2 = ti.field(ti.f32, (R, nb, 4, L + 2))
+            self.ring_s3 = ti.field(ti.f32, (R, nb, 4, L + 2))
+            self.ring_au = ti.field(ti.f32, (R, nb, 4, L))
+            self.ring_ah = ti.field(ti.f32, (R, nb, 4, L))
+            self.ring_fly = ti.field(ti.i32, (R, nb, 4, L))
+            self.block_flying = ti.field(ti.i32, (R, nb))
+            # The avalanche's rows: quanta and densities of three rows (padded),
+            # x-face fluxes of two rows, y-face fluxes of one; steep flags per
+            # block for the last two sweeps.
+            self.av_q = ti.field(ti.i32, (R, nb, 4, L + 2))
+            self.av_n = ti.field(ti.f32, (R, nb, 4, L + 2))
+            self.av_fx = ti.field(ti.i32, (R, nb, 2, L))
+            self.av_fy = ti.field(ti.i32, (R, nb, L + 2))
+            self.av_steep = ti.field(ti.i32, (R, 2, nb))
         # Per-row counters: each stays far below 2^31 even at L = 46340, and
         # summing rows on the host in int64 never overflows.
         rows = (R, L)

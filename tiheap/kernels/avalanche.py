@@ -288,6 +288,15 @@ def _steep_before(s: ti.template(), r: ti.i32, parity: ti.i32) -> ti.i32:
     return c
 
 
+@ti.func
+def _relaxed_before(s: ti.template(), r: ti.i32, n: ti.i32):
+    """Sweep n - 1 of replica r found no steep face: its input, which sweep n would
+    overwrite, is the result (in nq2 when n - 1 is odd)."""
+    s.relaxed[r] = 1
+    s.sweeps[r] = n - 1
+    s.final_in_nq2[r] = (n - 1) & 1
+
+
 @ti.kernel
 def sweeps_rows(s: ti.template(), npairs: ti.template(), sweep0: ti.i32, sc: ti.f32,
                 stop2: ti.f32, beta: ti.f32, edt: ti.f32):
@@ -303,11 +312,7 @@ def sweeps_rows(s: ti.template(), npairs: ti.template(), sweep0: ti.i32, sc: ti.
             if s.relaxed[r] == 0:
                 n = sweep0 + k
                 if n > 0 and _steep_before(s, r, 1 - k % 2) == 0:
-                    # Sweep n - 1 found no steep face: its input, this sweep's
-                    # output buffer, is the result. (Every block writes the same.)
-                    s.relaxed[r] = 1
-                    s.sweeps[r] = n - 1
-                    s.final_in_nq2[r] = 1 if k % 2 == 0 else 0
+                    _relaxed_before(s, r, n)  # every block of r writes the same
                 else:
                     s.av_steep[r, k % 2, b] = _sweep_rows(
                         s, src, dst, r, b, b * L // nb, (b + 1) * L // nb, sc, stop2, beta, edt)
@@ -317,12 +322,11 @@ def sweeps_rows(s: ti.template(), npairs: ti.template(), sweep0: ti.i32, sc: ti.
             if s.relaxed[r] == 0:
                 n = sweep0 + 2 * npairs
                 if _steep_before(s, r, 1) == 0:
-                    s.relaxed[r] = 1
-                    s.sweeps[r] = n - 1
-                    s.final_in_nq2[r] = 1
+                    _relaxed_before(s, r, n)
                 else:
                     s.sweeps[r] = n
                     s.unrelaxed[None] += 1
+
 
 @ti.kernel
 def sweep_pair_sites(s: ti.template(), sc: ti.f32, stop2: ti.f32, beta: ti.f32, edt: ti.f32):

@@ -7,7 +7,7 @@ any thread count; the host adds each replica's L row sums in NumPy.
 import taichi as ti
 
 from . import rng
-from .hop import INV_Q
+from .hop import INV_Q, Q
 
 
 @ti.kernel
@@ -19,7 +19,7 @@ def init_layer(s: ti.template()):
         k = rng.key(s.seed[r], ti.u32(rng.STREAM_INIT))
         x = rng.uniform01(rng.combine(k, ti.cast(i * L + j, ti.u32)))
         n = s.nbar[r] * (1.0 + s.delta[r] * (2.0 * x - 1.0))
-        s.nq[r, i, j] = ti.cast(ti.floor(n * 65536.0 + 0.5), ti.i32)
+        s.nq[r, i, j] = ti.cast(ti.floor(n * Q + 0.5), ti.i32)
         _at_rest(s, r, i, j)
 
 
