@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tiheap.callbacks import Callback
 from tiheap.errors import SimulationGuardError
 from tiheap.params import Params
-from tiheap.simulation import Callback, Simulation, observe_replicas
+from tiheap.simulation import Simulation, observe_replicas
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = ["--L", "24", "--shakes", "40", "--gamma", "9", "--seed", "5", "--movie", "none",

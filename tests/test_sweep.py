@@ -127,7 +127,7 @@ def test_spec_file_errors(tmp_path: Path) -> None:
 
 
 def fake_run(params: Params, n_snap: int = 2) -> st.RunData:
-    from tiheap.simulation import SERIES_COLUMNS  # no Taichi needed for the names
+    from tiheap.records import SERIES_COLUMNS  # no Taichi needed for the names
 
     K = params.shakes
     rng = np.random.default_rng(params.seed)

@@ -18,7 +18,8 @@ import numpy as np
 
 from .errors import ParameterError
 from .params import Params
-from .simulation import PooledLattices, ShakeRecord, advance, mass_quanta, observe_replicas
+from .records import ShakeRecord
+from .simulation import PooledLattices, advance, mass_quanta, observe_replicas
 
 #: What may differ between the replicas of one batch.
 REPLICA_FIELDS = ("seed", "gamma", "nbar", "delta")

@@ -104,9 +104,8 @@ def resume_job(out: Path, opts: RunOptions, shakes: int | None = None,
     (same arch; any CPU thread count).
     """
     from .output import checkpoint as ckpt
-    from .output.writers import read_series
     from .params import load_config
-    from .simulation import record_from_strings
+    from .records import read_series, record_from_row
 
     out = Path(out)
     if not (out / "params.toml").is_file():
@@ -123,8 +122,8 @@ def resume_job(out: Path, opts: RunOptions, shakes: int | None = None,
         if shakes < ck.k:
             raise UserError(f"--shakes {shakes} is before the checkpoint at shake {ck.k}")
         params = params.replace(shakes=shakes)
-    rows = [r for r in read_series(out / "series.csv") if int(r["k"]) <= ck.k]
-    if [int(r["k"]) for r in rows] != list(range(ck.k + 1)):
+    rows = [r for r in read_series(out / "series.csv")[1] if r["k"] <= ck.k]
+    if [r["k"] for r in rows] != list(range(ck.k + 1)):
         raise ckpt.CheckpointError(f"series.csv in {out} lacks rows up to the checkpoint "
                                    f"at shake {ck.k}")
     opts.movie = str(run.get("movie", opts.movie))
@@ -138,7 +137,7 @@ def resume_job(out: Path, opts: RunOptions, shakes: int | None = None,
 
     t0 = time.perf_counter()
     sim = Simulation(params)
-    sim.restore(ck.nq, ck.k, [record_from_strings(r) for r in rows])
+    sim.restore(ck.nq, ck.k, [record_from_row(r) for r in rows])
     rundir.write_params(out, params, {
         "arch": opts.arch, "arch_used": arch.name, "threads_used": arch.threads or 0,
         "frame_every": every, "movie": opts.movie,

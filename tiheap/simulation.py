@@ -11,13 +11,20 @@ import math
 import time
 import weakref
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from . import backend
+from .callbacks import Callback
 from .errors import SimulationGuardError
 from .params import N_SITE_MAX, QUANTA_PER_GRAIN, Params
+from .records import SERIES_COLUMNS, ShakeRecord
+
+#: Re-exported: the record schema and the callback protocol live in
+#: tiheap.records and tiheap.callbacks (no Taichi); these names stay importable
+#: from here for code written against the older layout.
+__all__ = ["SERIES_COLUMNS", "Callback", "PooledLattices", "ShakeRecord", "Simulation",
+           "advance", "kernel_schedule", "mass_quanta", "observe_replicas", "relax"]
 
 #: RK4 steps per kernel launch of each flight schedule (kernels/flight.py);
 #: the host checks `flying_total` after each launch. Steps after the last
@@ -30,61 +37,6 @@ SERIAL_SITES_PER_THREAD = 1 << 16
 #: Avalanche sweep pairs per host convergence check, per schedule (a
 #: "replicas" task sweeps until its replica relaxes or the pairs run out).
 SWEEP_PAIRS_PER_CHECK = {"rows": 4, "replicas": 256, "sites": 4}
-
-
-@dataclass(frozen=True)
-class ShakeRecord:
-    """Observables and diagnostics after shake k (k = 0: the initial layer)."""
-
-    k: int
-    V: float  # heaplet volume l^3
-    l: float  # heaplet length sum n^2 / sum n  # noqa: E741
-    mass: float  # total mass in grains
-    mass_drift: int  # mass minus initial mass, in quanta (must be 0)
-    n_max: float  # largest density
-    flight_time: float  # time from launch to the last settling (U0/g)
-    flight_steps: int  # RK4 steps taken until every site settled
-    bounces: int  # rebounds that redistributed mass, launch included
-    hops: int  # packets displaced by >= 1 lattice spacing (a full wrap home counts)
-    sweeps: int  # avalanche sweeps until the cutoff was met
-    rmax_max: float  # largest hop range met (lattice units)
-    wall_s: float  # wall-clock seconds for this shake
-
-    def as_dict(self) -> dict:
-        return asdict(self)
-
-
-#: Column order of series.csv. Wall time is not among them (it goes to
-#: timing.csv) so that series.csv is bit-identical between runs that must agree.
-SERIES_COLUMNS = tuple(c for c in ShakeRecord.__dataclass_fields__ if c != "wall_s")
-_INT_COLUMNS = {"k", "mass_drift", "flight_steps", "bounces", "hops", "sweeps"}
-
-
-def record_from_strings(row: dict[str, str], wall_s: float = 0.0) -> ShakeRecord:
-    """A ShakeRecord from a series.csv row (for resuming a run)."""
-    vals = {c: (int(row[c]) if c in _INT_COLUMNS else float(row[c])) for c in SERIES_COLUMNS}
-    return ShakeRecord(**vals, wall_s=wall_s)
-
-
-class Callback:
-    """Something called after every `every`-th shake (and once at k = 0).
-
-    Subclasses override any of `start`, `__call__` and `finish`.
-    """
-
-    every: int = 1
-
-    def start(self, sim: Simulation) -> None:  # noqa: B027 - optional hook
-        pass
-
-    def __call__(self, sim: Simulation, record: ShakeRecord) -> None:  # noqa: B027
-        pass
-
-    def finish(self, sim: Simulation) -> None:  # noqa: B027
-        pass
-
-    def due(self, k: int, last: int) -> bool:
-        return k % self.every == 0 or k == last
 
 
 def relax(state, params: Params, pairs_per_check: int | None = None,

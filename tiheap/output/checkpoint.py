@@ -19,13 +19,18 @@ import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..callbacks import Callback
 from ..errors import UserError
 from ..params import Params, to_toml
-from ..simulation import Callback, ShakeRecord, Simulation
+from ..records import ShakeRecord
 from .files import atomic_write
+
+if TYPE_CHECKING:  # annotations only: the simulation pulls in the kernels
+    from ..simulation import Simulation
 
 FORMAT = 1
 POINTER = "CURRENT.json"

@@ -12,13 +12,18 @@ import csv
 import io
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..simulation import SERIES_COLUMNS, Callback, ShakeRecord, Simulation
+from ..callbacks import Callback
+from ..records import SERIES_COLUMNS, ShakeRecord
 from .files import atomic_write, npy_bytes
 from .frames import render_frame, write_png
 from .movie import MovieWriter
+
+if TYPE_CHECKING:  # annotations only: the simulation pulls in the kernels
+    from ..simulation import Simulation
 
 #: Snapshots for frames are reduced to at most this many pixels a side on the
 #: device side of the copy, so frames of a big lattice cost little memory.
@@ -82,11 +87,6 @@ class SeriesWriter(Callback):
 
 def _fmt(v) -> str:
     return repr(v) if isinstance(v, float) else str(v)
-
-
-def read_series(path: Path) -> list[dict[str, str]]:
-    with Path(path).open(newline="") as f:
-        return list(csv.DictReader(f))
 
 
 def downsample(n: np.ndarray, side: int = SNAPSHOT_SIDE) -> np.ndarray:

@@ -27,10 +27,8 @@ import xarray as xr
 
 from ..errors import UserError
 from ..params import Params, names
+from ..records import INT_COLUMNS, read_series
 from . import store as _store
-
-#: Series columns that hold integers (written as such in series.csv).
-_INT_COLUMNS = {"k", "mass_drift", "flight_steps", "bounces", "hops", "sweeps"}
 
 
 class DamagedRunWarning(UserWarning):
@@ -68,20 +66,14 @@ def open_sweep(path: str | Path) -> xr.Dataset:
 def open_run_dir(path: str | Path) -> xr.Dataset:
     """series.csv + params.toml of one run as a Dataset with dims (k,)."""
     path = Path(path)
-    with (path / "series.csv").open(newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
+    # An interrupted run may end in a row cut short: read_series keeps whole rows only.
+    header, body = read_series(path / "series.csv")
+    if not header:
         raise UserError(f"{path / 'series.csv'} is empty")
-    header, body = rows[0], rows[1:]
-    # An interrupted run may end in a row cut short: keep whole rows only.
-    body = [r for r in body if len(r) == len(header) and all(r)]
-    cols: dict[str, np.ndarray] = {}
-    for i, name in enumerate(header):
-        values = [r[i] for r in body]
-        if name in _INT_COLUMNS:
-            cols[name] = np.array([int(v) for v in values], dtype=np.int64)
-        else:
-            cols[name] = np.array([float(v) for v in values], dtype=np.float64)
+    cols: dict[str, np.ndarray] = {
+        name: np.array([r[name] for r in body],
+                       dtype=np.int64 if name in INT_COLUMNS else np.float64)
+        for name in header}
     if "k" not in cols:
         raise UserError(f"{path / 'series.csv'} has no k column")
     attrs: dict[str, Any] = {"source": str(path)}

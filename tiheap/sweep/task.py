@@ -172,7 +172,7 @@ def _write(store_path: str, run_id: str, params: Any, coords: dict[str, Any] | N
            t0: float, batch: int) -> dict[str, Any]:
     """Write one run's group (series, snapshots, attributes); returns its summary."""
     from .. import __version__
-    from ..simulation import SERIES_COLUMNS
+    from ..records import SERIES_COLUMNS
     from . import store
 
     # Per-shake wall time is kept too (not reproducible, but it is what a

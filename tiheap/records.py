@@ -1,0 +1,71 @@
+"""The record of one shake and the series.csv schema: what every writer and
+reader of a run's series agrees on.
+
+Imports neither Taichi nor the kernels, so writers, the sweep store and its
+reader, and analysis code can use it on any machine.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class ShakeRecord:
+    """Observables and diagnostics after shake k (k = 0: the initial layer)."""
+
+    k: int
+    V: float  # heaplet volume l^3
+    l: float  # heaplet length sum n^2 / sum n  # noqa: E741
+    mass: float  # total mass in grains
+    mass_drift: int  # mass minus initial mass, in quanta (must be 0)
+    n_max: float  # largest density
+    flight_time: float  # time from launch to the last settling (U0/g)
+    flight_steps: int  # RK4 steps taken until every site settled
+    bounces: int  # rebounds that redistributed mass, launch included
+    hops: int  # packets displaced by >= 1 lattice spacing (a full wrap home counts)
+    sweeps: int  # avalanche sweeps until the cutoff was met
+    rmax_max: float  # largest hop range met (lattice units)
+    wall_s: float  # wall-clock seconds for this shake
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+#: Column order of series.csv. Wall time is not among them (it goes to
+#: timing.csv) so that series.csv is bit-identical between runs that must agree.
+SERIES_COLUMNS = tuple(c for c in ShakeRecord.__dataclass_fields__ if c != "wall_s")
+#: Series columns that hold integers (written as such in series.csv); the others are floats.
+INT_COLUMNS = frozenset(c for c, f in ShakeRecord.__dataclass_fields__.items()
+                        if f.type in ("int", int))
+
+
+def parse_value(column: str, text: str | int | float) -> int | float:
+    """One series.csv cell as the type its column holds."""
+    return int(text) if column in INT_COLUMNS else float(text)
+
+
+def record_from_row(row: dict[str, str | int | float], wall_s: float = 0.0) -> ShakeRecord:
+    """A ShakeRecord from a series.csv row, as text or as `read_series` types it
+    (for resuming a run)."""
+    vals = {c: parse_value(c, row[c]) for c in SERIES_COLUMNS}
+    return ShakeRecord(**vals, wall_s=wall_s)
+
+
+def read_series(path: str | Path) -> tuple[list[str], list[dict[str, int | float]]]:
+    """(header, rows) of a series.csv, each row a dict of typed values.
+
+    The one parser of series.csv. Rows cut short (an interrupted run's last
+    line) and blank lines are left out; a column this tiheap does not know
+    is read as a float. An empty file gives ([], []).
+    """
+    with Path(path).open(newline="") as f:
+        lines = list(csv.reader(f))
+    if not lines:
+        return [], []
+    header, body = lines[0], lines[1:]
+    rows = [{c: parse_value(c, v) for c, v in zip(header, r, strict=True)}
+            for r in body if len(r) == len(header) and all(r)]
+    return header, rows
