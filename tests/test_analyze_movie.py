@@ -21,7 +21,8 @@ import pytest
 
 from tiheap.cli import main
 from tiheap.experiments.analyze import analyze
-from tiheap.output.montage import MontageLayout, fit_tile, make_movies
+from tiheap.movies import make_movies
+from tiheap.output.montage import MontageLayout, fit_tile
 from tiheap.sweep import store as st
 from tiheap.sweep.spec import parse_spec
 

@@ -7,8 +7,7 @@ Dataset; needs no Taichi), `init` (choose the Taichi arch once per process).
 
 from .backend import init
 from .params import Params
-
-__version__ = "0.1.0"
+from .provenance import __version__
 
 __all__ = ["Batch", "Params", "Simulation", "init", "open_sweep", "__version__"]
 

@@ -236,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise UserError("--boot must be >= 0")
             return analyze_command(args.store, json_path=args.json, n_boot=args.boot)
         if args.command == "movie":
-            from .output.montage import movie_command
+            from .movies import movie_command
 
             return movie_command(args.store, montage=args.montage, out=args.out,
                                  fmt=args.movie_format, fps=args.fps)

@@ -26,6 +26,7 @@ import numpy as np
 from ..callbacks import Callback
 from ..errors import UserError
 from ..params import Params, to_toml
+from ..provenance import __version__
 from ..records import ShakeRecord
 from .files import atomic_write
 
@@ -65,8 +66,6 @@ def _fsync_write(path: Path, data: bytes) -> None:
 
 def write(directory: Path, sim: Simulation, arch: str) -> Path:
     """Write a checkpoint of `sim` after its current shake; returns its path."""
-    from .. import __version__
-
     directory.mkdir(parents=True, exist_ok=True)
     k = sim.k
     nq = sim.quanta()
@@ -93,8 +92,6 @@ def _write_arrays(directory: Path, k: int, nq: np.ndarray, params: Params, versi
 
 def write_last_good(directory: Path, sim: Simulation, arch: str) -> Path:
     """Checkpoint the last state that passed every guard (after a guard tripped)."""
-    from .. import __version__
-
     k, nq = sim.last_good_state()
     directory.mkdir(parents=True, exist_ok=True)  # also when checkpoints were not asked for
     return _write_arrays(directory, k, nq, sim.params, __version__, arch)

@@ -1,12 +1,9 @@
-"""`python -m tiheap movie STORE`: movies of stored density snapshots.
+"""Montage and per-run movies of density snapshots: layout and rendering.
 
-Sources:
-
-* a sweep store: every complete run's ``snapshots`` array (n_snap, L, L) and
-  ``snapshot_k``; either one movie per run (``<store>/movies/<run_id>.mp4``)
-  or, with ``montage=True``, one movie whose frames are a grid of runs;
-* a single run directory: its ``snapshots/n_KKKKK.npy`` files (as
-  `tiheap.output.writers.FrameWriter` saves them), one movie of that run.
+Draws runs handed to it (`tiheap.sweep.dataset.SnapshotRun` or anything with
+``name``, ``coords``, ``k``, ``n_snap``, ``side`` and ``snapshot(i)``); finding
+them in a sweep store or a run directory is `tiheap.movies`'s job
+(`python -m tiheap movie`), so this module needs nothing of `tiheap.sweep`.
 
 Montage layout (definitions). Columns are the seeds (one column when seed is
 not an axis); rows are the combinations of the other axes, gamma first when
@@ -32,7 +29,7 @@ read one at a time (twice: once for the colour scale, once to draw) and
 frames are streamed through `MovieWriter` (an MP4 goes straight to ffmpeg; a
 GIF is buffered until the end, which GIF encoding needs).
 
-Importing this module never imports Taichi or tiheap.simulation.
+Importing this module never imports Taichi, tiheap.simulation or tiheap.sweep.
 """
 
 from __future__ import annotations
@@ -45,14 +42,13 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import UserError
 from .colormap import colorize
 from .font import draw_text, text_size
 from .frames import BACKGROUND, TEXT_COLOR, _block_mean, _ceil_to, render_frame
 from .movie import MovieWriter
 
-__all__ = ["MAX_WIDTH", "TILE_MAX", "MontageLayout", "fit_tile", "make_movies",
-           "movie_command"]
+__all__ = ["FPS_RUN", "FPS_SWEEP", "MAX_WIDTH", "TILE_MAX", "MontageLayout", "fit_tile",
+           "montage_frames", "write_montage", "write_run_movie"]
 
 #: Montage frames are at most this wide (before padding to 16, itself a multiple of 16).
 MAX_WIDTH = 1600
@@ -66,7 +62,6 @@ _ALIGN = 16
 _GAP = 4  # px between tiles and around the grid
 _PAD = 3  # px around a tile label
 _MISSING_COLOR = (60, 60, 66)
-_SEED = "seed"
 
 
 # ---- layout ----------------------------------------------------------------------
@@ -149,96 +144,13 @@ def fit_tile(a: np.ndarray, tile: int) -> np.ndarray:
     return f[(np.arange(tile) * h) // tile][:, (np.arange(tile) * w) // tile]
 
 
-# ---- sources -----------------------------------------------------------------
-
-
-@dataclass
-class _Run:
-    """One run's snapshots: a zarr array (sweep) or a list of .npy files (run dir)."""
-
-    name: str
-    coords: dict[str, Any]
-    k: np.ndarray
-    arrays: Any = None  # zarr array (n_snap, L, L)
-    files: Sequence[Path] | None = None
-    side: int = 0
-
-    @property
-    def n_snap(self) -> int:
-        return len(self.k)
-
-    def snapshot(self, i: int) -> np.ndarray:
-        if self.files is not None:
-            return np.load(self.files[i])
-        return np.asarray(self.arrays[i])
+# ---- rendering -------------------------------------------------------------------
 
 
 def _fmt_value(v: Any) -> str:
     if isinstance(v, float | np.floating):
         return f"{float(v):g}"
     return str(v)
-
-
-def _sweep_runs(path: Path) -> tuple[list[str], list[dict], list[Any], list[_Run | None], str]:
-    """(row axes, row coords, seeds, runs in row-major order or None, note) of a store."""
-    from ..sweep import store as st
-    from ..sweep.dataset import open_sweep
-
-    ds = open_sweep(path)
-    dims = [str(d) for d in ds.attrs["sweep_axes"]]
-    group = [d for d in dims if d != _SEED]
-    if "gamma" in group:
-        group.remove("gamma")
-        group.insert(0, "gamma")
-    axes = {d: [v.item() if isinstance(v, np.generic) else v for v in ds[d].values]
-            for d in dims}
-    seeds: list[Any] = axes[_SEED] if _SEED in dims else [None]
-    run_ids = ds["run_id"].transpose(*group, *([_SEED] if _SEED in dims else [])).values
-    complete = ds["complete"].transpose(*group, *([_SEED] if _SEED in dims else [])).values
-    if _SEED not in dims:
-        run_ids, complete = run_ids[..., None], complete[..., None]
-    rows, runs = [], []
-    n_missing = 0
-    for cell in np.ndindex(*(len(axes[d]) for d in group)):
-        coords = {d: axes[d][i] for d, i in zip(group, cell, strict=True)}
-        rows.append(coords)
-        for j, s in enumerate(seeds):
-            rid = str(run_ids[cell + (j,)])
-            if not rid or not bool(complete[cell + (j,)]):
-                n_missing += bool(rid)
-                runs.append(None)
-                continue
-            r = st.read_run(path, rid, snapshots=True)
-            arr = r["snapshots"]
-            c = dict(coords, **({_SEED: s} if s is not None else {}))
-            runs.append(_Run(name=rid, coords=c, k=np.asarray(r["snapshot_k"]), arrays=arr,
-                             side=int(max(arr.shape[1:])) if arr.ndim == 3 else 0))
-    note = f"{n_missing} run(s) missing or incomplete" if n_missing else ""
-    return group, rows, seeds, runs, note
-
-
-def _run_dir_run(path: Path) -> _Run:
-    snap_dir = path / "snapshots"
-    files = sorted(snap_dir.glob("n_*.npy"), key=lambda p: int(p.stem.split("_")[1]))
-    files = [f for f in files if f.stem.split("_")[1].isdigit()]
-    if not files:
-        raise UserError(f"{path} has no snapshots ({snap_dir}/n_KKKKK.npy); "
-                        f"run with frames to get them")
-    coords: dict[str, Any] = {}
-    try:
-        from ..sweep.dataset import open_run_dir
-
-        attrs = open_run_dir(path).attrs
-        coords = {k: attrs[k] for k in ("gamma", "seed", "L") if k in attrs}
-    except (UserError, OSError, ValueError):
-        pass  # labels without parameters
-    first = np.load(files[0], mmap_mode="r")
-    return _Run(name=path.name, coords=coords,
-                k=np.array([int(f.stem.split("_")[1]) for f in files]), files=files,
-                side=int(max(first.shape)))
-
-
-# ---- rendering -------------------------------------------------------------------
 
 
 def _label_for(coords: dict[str, Any], width: int, scale: int) -> tuple[str, int]:
@@ -269,7 +181,7 @@ def _colour_bar(img: np.ndarray, x: int, y: int, vmax: float, scale: int) -> Non
     draw_text(img, hi, bx, y, scale=scale, color=TEXT_COLOR)
 
 
-def _k_label(runs: Sequence[_Run | None], i: int, n_snap: int) -> str:
+def _k_label(runs: Sequence[Any], i: int, n_snap: int) -> str:
     ks = sorted({int(r.k[i]) for r in runs if r is not None and i < r.n_snap})
     if len(ks) == 1:
         return f"k = {ks[0]}"
@@ -278,7 +190,7 @@ def _k_label(runs: Sequence[_Run | None], i: int, n_snap: int) -> str:
     return f"snapshot {i + 1}/{n_snap}: k = {ks[0]}..{ks[-1]}"
 
 
-def montage_frames(runs: Sequence[_Run | None], layout: MontageLayout, title: str,
+def montage_frames(runs: Sequence[Any], layout: MontageLayout, title: str,
                    vmax: float) -> Iterator[np.ndarray]:
     """The montage frames, one per snapshot index, runs in row-major order."""
     n_snap = max((r.n_snap for r in runs if r is not None), default=0)
@@ -319,7 +231,7 @@ def _footer_top(layout: MontageLayout) -> int:
     return layout.gap + layout.n_rows * (layout.tile + layout.label_h + layout.gap)
 
 
-def _vmax_tiles(runs: Sequence[_Run | None], tile: int) -> float:
+def _vmax_tiles(runs: Sequence[Any], tile: int) -> float:
     """Largest density over every tile shown (the montage colour scale)."""
     m = 0.0
     for run in runs:
@@ -332,7 +244,7 @@ def _vmax_tiles(runs: Sequence[_Run | None], tile: int) -> float:
     return m if m > 0.0 else 1.0
 
 
-def _vmax_run(run: _Run) -> float:
+def _vmax_run(run: Any) -> float:
     m = 0.0
     for i in range(run.n_snap):
         a = run.snapshot(i)
@@ -341,7 +253,7 @@ def _vmax_run(run: _Run) -> float:
     return m if m > 0.0 else 1.0
 
 
-def _write_run_movie(run: _Run, out: Path, fmt: str, fps: float) -> Path | None:
+def write_run_movie(run: Any, out: Path, fmt: str, fps: float) -> Path | None:
     """One movie of a run: `render_frame` of each snapshot, one colour scale 0..max."""
     vmax = _vmax_run(run)
     extra = "   ".join(f"{k} = {_fmt_value(v)}" for k, v in run.coords.items())
@@ -352,82 +264,14 @@ def _write_run_movie(run: _Run, out: Path, fmt: str, fps: float) -> Path | None:
     return mw.close()
 
 
-# ---- entry points ----------------------------------------------------------------
-
-
-def _resolve_format(fmt: str | None, out: Path | None, single_file: bool) -> str:
-    suffix = out.suffix.lower().lstrip(".") if (out is not None and single_file) else ""
-    if fmt is None:
-        return suffix if suffix in ("gif", "mp4") else "mp4"
-    fmt = fmt.lower()
-    if fmt not in ("gif", "mp4"):
-        raise UserError(f"movie format must be gif or mp4, got {fmt!r}")
-    if suffix in ("gif", "mp4") and suffix != fmt:
-        raise UserError(f"--out {out} does not match --format {fmt}")
-    return fmt
-
-
-def make_movies(path: str | Path, *, montage: bool = False, out: str | Path | None = None,
-                fmt: str | None = None, fps: float | None = None,
-                max_width: int = MAX_WIDTH) -> tuple[list[Path], str]:
-    """Write the movies of a sweep store or run directory; returns (paths, note).
-
-    Sweep store: one movie per complete run, ``<out or store/movies>/<run_id>.<fmt>``,
-    or with `montage` one movie ``out`` (default ``<store>/movies/montage.<fmt>``).
-    Run directory: one movie ``out`` (default ``<run>/movies/<run name>.<fmt>``);
-    `montage` changes nothing there. `fmt` is "mp4" (default; or the suffix of
-    `out`) or "gif"; `fps` defaults to `FPS_SWEEP` for stores, `FPS_RUN` for
-    runs. `note` says how many runs were missing. UserError for a path that is
-    neither, or one without snapshots.
-    """
-    from ..sweep import store as st
-
-    path = Path(path)
-    out = Path(out) if out is not None else None
-    if fps is not None and not (fps > 0 and math.isfinite(fps)):
-        raise UserError(f"--fps must be a positive number, got {fps}")
-    if not path.exists():
-        raise UserError(f"{path} does not exist")
-    if (path / "series.csv").is_file() or (path / "snapshots").is_dir():
-        fmt = _resolve_format(fmt, out, True)
-        run = _run_dir_run(path)
-        dest = out or path / "movies" / f"{path.name}.{fmt}"
-        written = _write_run_movie(run, dest, fmt, fps or FPS_RUN)
-        return ([written] if written else []), ""
-    if not st.is_sweep_store(path):
-        st.read_sweep_attrs(path)  # raises the UserError that says why
-        raise UserError(f"{path} is not a sweep store")
-    fmt = _resolve_format(fmt, out, montage)
-    group, rows, seeds, runs, note = _sweep_runs(path)
-    present = [r for r in runs if r is not None and r.n_snap > 0]
-    if not present:
-        raise UserError(f"{path} holds no snapshots"
-                        + (f" ({note})" if note else " (no complete run)"))
-    fps = fps or FPS_SWEEP
-    if not montage:
-        folder = out or path / "movies"
-        paths = []
-        for run in present:
-            w = _write_run_movie(run, folder / f"{run.name}.{fmt}", fmt, fps)
-            if w is not None:
-                paths.append(w)
-        return paths, note
-    side = max(r.side for r in present)
-    layout = MontageLayout.for_grid(len(rows), len(seeds), side, max_width)
+def write_montage(runs: Sequence[Any], n_rows: int, n_cols: int, out: Path, fmt: str,
+                  fps: float, title: str, max_width: int = MAX_WIDTH) -> Path | None:
+    """One movie of a grid of runs (row-major, None where a run is missing); its
+    frames are streamed, so memory holds one frame and one snapshot per run."""
+    side = max(r.side for r in runs if r is not None and r.n_snap > 0)
+    layout = MontageLayout.for_grid(n_rows, n_cols, side, max_width)
     vmax = _vmax_tiles(runs, layout.tile)
-    dest = out or path / "movies" / f"montage.{fmt}"
-    with MovieWriter(dest, fmt, fps=fps) as mw:
-        for img in montage_frames(runs, layout, path.name, vmax):
+    with MovieWriter(out, fmt, fps=fps) as mw:
+        for img in montage_frames(runs, layout, title, vmax):
             mw.append(img)
-    written = mw.close()
-    return ([written] if written else []), note
-
-
-def movie_command(path: str | Path, montage: bool = False, out: str | Path | None = None,
-                  fmt: str | None = None, fps: float | None = None) -> int:
-    """What `python -m tiheap movie` does: write the movies and list them."""
-    paths, note = make_movies(path, montage=montage, out=out, fmt=fmt, fps=fps)
-    for p in paths:
-        print(p)
-    print(f"tiheap movie: {len(paths)} movie(s) written" + (f"; {note}" if note else ""))
-    return 0
+    return mw.close()

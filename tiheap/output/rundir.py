@@ -1,14 +1,16 @@
-"""Run directories: a fresh name per run, never overwriting, with provenance."""
+"""Run directories: a fresh name per run, never overwriting, with provenance
+(`tiheap.provenance`) in params.toml."""
 
 from __future__ import annotations
 
 import datetime as _dt
 import os
-import subprocess
 from pathlib import Path
 
+from .. import provenance
 from ..errors import UserError
 from ..params import Params, to_toml
+from .files import atomic_write
 
 
 def default_run_dir(p: Params, root: Path = Path("runs")) -> Path:
@@ -45,28 +47,10 @@ def create(out: Path) -> Path:
     return out
 
 
-def git_revision() -> str | None:
-    here = Path(__file__).resolve().parent
-    try:
-        r = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=here,
-                           capture_output=True, text=True, timeout=5)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    if r.returncode != 0:
-        return None
-    rev = r.stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                           capture_output=True, text=True, timeout=5).stdout.strip()
-    return rev + ("-dirty" if dirty else "")
-
-
 def write_params(out: Path, p: Params, run: dict) -> Path:
-    from .. import __version__
-
+    """params.toml: the parameters, and in [run] the options `run`, the
+    provenance (`tiheap.provenance.stamp`) and the time."""
     meta = dict(run)
-    meta["tiheap_version"] = __version__
-    meta["git_revision"] = git_revision() or "unknown"
+    meta.update(provenance.stamp())
     meta["created"] = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
-    from .files import atomic_write
-
     return atomic_write(out / "params.toml", to_toml(p, meta).encode())

@@ -18,7 +18,9 @@ import json
 import math
 import tomllib
 import warnings
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +31,9 @@ from ..errors import UserError
 from ..params import Params, names
 from ..records import INT_COLUMNS, read_series
 from . import store as _store
+
+#: The axis that makes the columns of a snapshot grid.
+_SEED = "seed"
 
 
 class DamagedRunWarning(UserWarning):
@@ -238,3 +243,93 @@ def _snapshot_vars(loaded: dict[tuple, dict], shape: tuple, dims: list[str],
         return out, {"snapshot_k": ("snap", filled[0])}  # one schedule for every run
     out["snapshot_k"] = (dims + ["snap"], ks)  # -1 where a run has fewer
     return out, {}
+
+
+# ---- snapshots of a store or a run directory, run by run -------------------------
+
+
+@dataclass
+class SnapshotRun:
+    """One run's density snapshots, read one at a time: a zarr array (sweep store)
+    or a list of .npy files (run directory). What `tiheap movie` draws."""
+
+    name: str
+    coords: dict[str, Any]
+    k: np.ndarray
+    arrays: Any = None  # zarr array (n_snap, L, L)
+    files: Sequence[Path] | None = None
+    side: int = 0
+
+    @property
+    def n_snap(self) -> int:
+        return len(self.k)
+
+    def snapshot(self, i: int) -> np.ndarray:
+        if self.files is not None:
+            return np.load(self.files[i])
+        return np.asarray(self.arrays[i])
+
+
+def sweep_snapshot_grid(path: str | Path) -> tuple[list[str], list[dict], list[Any],
+                                                   list[SnapshotRun | None], str]:
+    """The runs of a sweep store on a grid: (row axes, row coords, seeds, runs in
+    row-major order with None where a run is missing or incomplete, note).
+
+    Columns are the seeds (one column, seed None, when seed is not an axis);
+    rows are the combinations of the other axes, gamma first when it is one.
+    `note` says how many runs were missing.
+    """
+    path = Path(path)
+    ds = open_sweep(path)
+    dims = [str(d) for d in ds.attrs["sweep_axes"]]
+    group = [d for d in dims if d != _SEED]
+    if "gamma" in group:
+        group.remove("gamma")
+        group.insert(0, "gamma")
+    axes = {d: [v.item() if isinstance(v, np.generic) else v for v in ds[d].values]
+            for d in dims}
+    seeds: list[Any] = axes[_SEED] if _SEED in dims else [None]
+    run_ids = ds["run_id"].transpose(*group, *([_SEED] if _SEED in dims else [])).values
+    complete = ds["complete"].transpose(*group, *([_SEED] if _SEED in dims else [])).values
+    if _SEED not in dims:
+        run_ids, complete = run_ids[..., None], complete[..., None]
+    rows, runs = [], []
+    n_missing = 0
+    for cell in np.ndindex(*(len(axes[d]) for d in group)):
+        coords = {d: axes[d][i] for d, i in zip(group, cell, strict=True)}
+        rows.append(coords)
+        for j, s in enumerate(seeds):
+            rid = str(run_ids[cell + (j,)])
+            if not rid or not bool(complete[cell + (j,)]):
+                n_missing += bool(rid)
+                runs.append(None)
+                continue
+            r = _store.read_run(path, rid, snapshots=True)
+            arr = r["snapshots"]
+            c = dict(coords, **({_SEED: s} if s is not None else {}))
+            runs.append(SnapshotRun(name=rid, coords=c, k=np.asarray(r["snapshot_k"]), arrays=arr,
+                                    side=int(max(arr.shape[1:])) if arr.ndim == 3 else 0))
+    note = f"{n_missing} run(s) missing or incomplete" if n_missing else ""
+    return group, rows, seeds, runs, note
+
+
+def run_dir_snapshots(path: str | Path) -> SnapshotRun:
+    """The snapshots/n_KKKKK.npy of a run directory (as FrameWriter saves them),
+    labelled with the run's gamma, seed and L when its params.toml reads."""
+    path = Path(path)
+    snap_dir = path / "snapshots"
+    files = sorted(snap_dir.glob("n_*.npy"), key=lambda p: int(p.stem.split("_")[1]))
+    files = [f for f in files if f.stem.split("_")[1].isdigit()]
+    if not files:
+        raise UserError(f"{path} has no snapshots ({snap_dir}/n_KKKKK.npy); "
+                        f"run with frames to get them")
+    coords: dict[str, Any] = {}
+    try:
+        attrs = open_run_dir(path).attrs
+        coords = {k: attrs[k] for k in ("gamma", "seed", "L") if k in attrs}
+    except (UserError, OSError, ValueError):
+        pass  # labels without parameters
+    first = np.load(files[0], mmap_mode="r")
+    return SnapshotRun(name=path.name, coords=coords,
+                       k=np.array([int(f.stem.split("_")[1]) for f in files]),
+                       files=files, side=int(max(first.shape)))

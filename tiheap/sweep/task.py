@@ -10,13 +10,18 @@ travels back to the driver.
 
 from __future__ import annotations
 
-import functools
 import os
 import threading
 import time
+import traceback
 from typing import Any
 
 import numpy as np
+
+from .. import backend, provenance
+from ..params import Params
+from ..records import SERIES_COLUMNS
+from . import store
 
 
 class _Snapshots:
@@ -53,13 +58,6 @@ class _Snapshots:
 _TAICHI_LOCK = threading.Lock()
 
 
-@functools.cache
-def _git_revision() -> str:
-    from ..output.rundir import git_revision
-
-    return git_revision() or "unknown"
-
-
 def run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
             snapshot_ks: list[int], arch: str = "cpu", threads: int | None = 1,
             coords: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -78,15 +76,12 @@ def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
              snapshot_ks: list[int], arch: str, threads: int | None,
              coords: dict[str, Any] | None) -> dict[str, Any]:
     t0 = time.perf_counter()
-    from .. import backend
-    from ..params import Params
-
     done = _complete_or_cleared(store_path, run_id)
     if done is not None:
         return done
     params = Params.from_dict(dict(params_dict))
     running = backend.init(arch, threads)
-    from ..simulation import Simulation
+    from ..simulation import Simulation  # Taichi: only in the worker, after backend.init
 
     snaps = _Snapshots(snapshot_ks)
     with Simulation(params, [snaps]) as sim:
@@ -99,8 +94,6 @@ def _complete_or_cleared(store_path: str, run_id: str) -> dict[str, Any] | None:
     """The summary of a run already complete in the store; otherwise None,
     after setting aside any group that is not complete (tasks are idempotent;
     the driver normally did this already, and nothing is ever deleted)."""
-    from . import store
-
     status, reason = store.check_run(store_path, run_id)
     if status == store.COMPLETE:
         return {"run_id": run_id, "status": "exists", "wall_s": 0.0}
@@ -130,8 +123,6 @@ def run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[int
                 outcomes.append(_run_one(run["params"], run["run_id"], store_path, snapshot_ks,
                                          arch, threads, run.get("coords")))
             except Exception as e:  # noqa: BLE001 - reported per run to the driver
-                import traceback
-
                 outcomes.append({"run_id": run["run_id"],
                                  "error": f"{type(e).__name__}: {' '.join(str(e).split())}",
                                  "traceback": traceback.format_exc()})
@@ -141,9 +132,6 @@ def run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[int
 def _run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[int],
                arch: str, threads: int | None) -> list[dict[str, Any]]:
     t0 = time.perf_counter()
-    from .. import backend
-    from ..params import Params
-
     outcomes: dict[str, dict[str, Any]] = {}
     todo = []
     for run in runs:
@@ -155,7 +143,7 @@ def _run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[in
     if todo:
         params = [Params.from_dict(dict(run["params"])) for run in todo]
         running = backend.init(arch, threads)
-        from ..batch import Batch
+        from ..batch import Batch  # Taichi: only in the worker, after backend.init
 
         snaps = _Snapshots(snapshot_ks)  # frames of all replicas, (R, L, L) each
         with Batch(params) as batch:
@@ -171,9 +159,6 @@ def _write(store_path: str, run_id: str, params: Any, coords: dict[str, Any] | N
            records: list, snap_k: list[int], frames: list[np.ndarray], running: Any,
            t0: float, batch: int) -> dict[str, Any]:
     """Write one run's group (series, snapshots, attributes); returns its summary."""
-    from .. import __version__
-    from ..records import SERIES_COLUMNS
-    from . import store
 
     # Per-shake wall time is kept too (not reproducible, but it is what a
     # performance look at a sweep needs), whether or not it is a series column.
@@ -185,8 +170,7 @@ def _write(store_path: str, run_id: str, params: Any, coords: dict[str, Any] | N
     attrs = {
         "params": params.to_dict(),
         "coords": dict(coords or {}),
-        "tiheap_version": __version__,
-        "git_revision": _git_revision(),
+        **provenance.stamp(),
         "arch": running.name,
         "threads": running.threads or 0,
         "batch": batch,  # replicas simulated together with this run (1: alone)
