@@ -23,11 +23,12 @@ import pytest
 
 from tiheap.errors import ParameterError, UserError
 from tiheap.params import Params
+from tiheap.schedules import AtShakes, Every, LogSpaced
 from tiheap.sweep import load_spec, open_sweep, run_sweep
 from tiheap.sweep import store as st
 from tiheap.sweep.dataset import DamagedRunWarning
 from tiheap.sweep.lock import lock_path
-from tiheap.sweep.spec import SnapshotSpec, parse_spec
+from tiheap.sweep.spec import parse_spec
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -66,22 +67,26 @@ def test_spec_axes_seeds_count_and_ids(tmp_path: Path) -> None:
     assert other.runs()[0].run_id.split("-")[0] == runs[0].run_id.split("-")[0]
     assert other.runs()[0].run_id != runs[0].run_id
     assert spec.base_params["L"] == 16 and "gamma" not in spec.base_params
-    assert spec.snapshots == SnapshotSpec("log", 10)  # the default
+    assert spec.snapshots == LogSpaced(10)  # the default
+    assert spec.to_dict()["snapshots"] == {"log": 10}  # as stores record it
 
 
 def test_spec_seeds_list_and_snapshot_schedules() -> None:
     spec = parse_spec({"base": {"shakes": 100}, "axes": {"seeds": [3, 5]},
                        "snapshots": {"every": 30}})
     assert spec.axes == {"seed": (3, 5)}
+    assert spec.snapshots == Every(30) and spec.to_dict()["snapshots"] == {"every": 30}
     assert spec.snapshots.ks(100) == [0, 30, 60, 90, 100]
-    log = SnapshotSpec("log", 10)
+    log = LogSpaced(10)
     ks = log.ks(1000)
     assert ks[0] == 0 and ks[1] == 1 and ks[-1] == 1000 and len(ks) == 10
     assert all(b > a for a, b in zip(ks, ks[1:], strict=False))
     assert log.ks(3) == [0, 1, 2, 3]  # merged on a short run
     assert log.ks(0) == [0]
-    assert SnapshotSpec("log", 0).ks(10) == []
-    assert SnapshotSpec("at", (0, 5, 50)).ks(10) == [0, 5]
+    assert LogSpaced(0).ks(10) == []
+    assert AtShakes((0, 5, 50)).ks(10) == [0, 5]
+    at = parse_spec({"base": {"shakes": 50}, "snapshots": {"at": [50, 0, 5, 5]}})
+    assert at.snapshots == AtShakes((0, 5, 50)) and at.to_dict()["snapshots"] == {"at": [0, 5, 50]}
 
 
 @pytest.mark.parametrize("data, needle", [

@@ -12,10 +12,12 @@ convergence.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+import warnings
+from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
 
+from .callbacks import Callback
 from .errors import ParameterError
 from .params import Params
 from .records import ShakeRecord
@@ -51,13 +53,17 @@ def check_batchable(params: Sequence[Params]) -> None:
 class Batch(PooledLattices):
     """R runs advanced together; `records[r]` are replica r's ShakeRecords.
 
+    Callbacks are attached as to a `Simulation` and called on their schedules
+    with (batch, the list of the replicas' records of that shake).
     Starts Taichi on the CPU if nothing started it yet.
     """
 
-    def __init__(self, params: Sequence[Params]) -> None:
+    def __init__(self, params: Sequence[Params], callbacks: Iterable[Callback] = ()) -> None:
         params = tuple(params)
         check_batchable(params)
         self.params = params
+        self.callbacks: list[Callback] = list(callbacks)
+        self.error: BaseException | None = None
         self.R = len(params)
         self._take_state(params)
         from .kernels import observe
@@ -67,6 +73,14 @@ class Batch(PooledLattices):
         self.mass0 = mass_quanta(self.state)
         self.records: list[list[ShakeRecord]] = [
             [r] for r in observe_replicas(self.state, 0, None, None, 0.0)]
+
+    def add_callback(self, cb: Callback) -> None:
+        self.callbacks.append(cb)
+
+    @property
+    def record(self) -> list[ShakeRecord]:
+        """The latest record of each replica."""
+        return [r[-1] for r in self.records]
 
     def density(self) -> np.ndarray:
         """Densities in grains, shape (R, L, L)."""
@@ -86,13 +100,26 @@ class Batch(PooledLattices):
 
     def run(self, shakes: int | None = None,
             on_shake: Callable[[Batch, int], None] | None = None) -> list[list[ShakeRecord]]:
-        """Advance to shake `shakes` (default: params.shakes); `on_shake(batch, k)`
-        is called at k = 0 and after every shake."""
+        """Advance to shake `shakes` (default: params.shakes), calling callbacks.
+
+        `on_shake(batch, k)`, called at k = 0 and after every shake, is the older
+        form of a callback and deprecated: attach a `Callback` instead."""
         last = self.params[0].shakes if shakes is None else shakes
-        if on_shake is not None and self.k == 0:
-            on_shake(self, 0)
-        while self.k < last:
-            self.shake()
-            if on_shake is not None:
-                on_shake(self, self.k)
+        callbacks = list(self.callbacks)
+        if on_shake is not None:
+            warnings.warn("Batch.run(on_shake=...) is deprecated; attach a tiheap.callbacks."
+                          "Callback (Batch(params, callbacks) or add_callback)",
+                          DeprecationWarning, stacklevel=2)
+            callbacks.append(_OnShake(on_shake))
+        self._drive(last, callbacks)
         return self.records
+
+
+class _OnShake(Callback):
+    """A deprecated `on_shake(batch, k)` function as a callback of every shake."""
+
+    def __init__(self, fn: Callable[[Batch, int], None]) -> None:
+        self.fn = fn
+
+    def __call__(self, batch: Batch, records: list[ShakeRecord]) -> None:
+        self.fn(batch, batch.k)

@@ -269,6 +269,39 @@ class PooledLattices:
         self.phase_seconds[phase] = self.phase_seconds.get(phase, 0.0) + now - since
         return now
 
+    def _drive(self, last: int, callbacks: Sequence[Callback]) -> None:
+        """Shake up to shake `last`, calling each callback with (self, self.record)
+        at the shakes its schedule says (k = 0 too, when starting there).
+
+        Every callback's start comes first and its finish last, finish even when
+        a shake or a callback fails; `self.error` is then what failed, so that
+        writers can tell (e.g. no final.npz of a bad state)."""
+        self.error = None
+        for cb in callbacks:
+            cb.start(self)
+        try:
+            if self.k == 0:
+                for cb in callbacks:
+                    if cb.due(0, last):
+                        cb(self, self.record)
+            while self.k < last:
+                self.shake()
+                for cb in callbacks:
+                    if cb.due(self.k, last):
+                        cb(self, self.record)
+        except BaseException as e:
+            self.error = e
+            raise
+        finally:
+            first: BaseException | None = None
+            for cb in callbacks:
+                try:
+                    cb.finish(self)
+                except BaseException as e:  # noqa: BLE001 - re-raised below
+                    first = first or e
+            if first is not None and self.error is None:
+                raise first  # a failing finish is the error when nothing else failed
+
 
 class Simulation(PooledLattices):
     """A run: parameters, lattice state, shake counter and attached callbacks.
@@ -334,36 +367,8 @@ class Simulation(PooledLattices):
 
     def run(self, shakes: int | None = None) -> list[ShakeRecord]:
         """Advance to shake `shakes` (default: params.shakes), calling callbacks."""
-        last = self.params.shakes if shakes is None else shakes
-        self.error: BaseException | None = None
-        for cb in self.callbacks:
-            cb.start(self)
-        try:
-            if self.k == 0:
-                for cb in self.callbacks:
-                    cb(self, self.record)
-            while self.k < last:
-                rec = self.shake()
-                for cb in self.callbacks:
-                    if cb.due(rec.k, last):
-                        cb(self, rec)
-        except BaseException as e:
-            self.error = e  # writers see it in finish() (e.g. no final.npz of a bad state)
-            raise
-        finally:
-            self._finish_all()
+        self._drive(self.params.shakes if shakes is None else shakes, self.callbacks)
         return self.records
-
-    def _finish_all(self) -> None:
-        """Call every callback's finish, even when one of them fails."""
-        first: BaseException | None = None
-        for cb in self.callbacks:
-            try:
-                cb.finish(self)
-            except BaseException as e:  # noqa: BLE001 - re-raised below
-                first = first or e
-        if first is not None and self.error is None:
-            raise first
 
     def shake(self) -> ShakeRecord:
         """One whole shake: launch, flight and bounces until all settle, avalanche."""

@@ -28,6 +28,7 @@ from ..errors import UserError
 from ..params import Params, to_toml
 from ..provenance import __version__
 from ..records import ShakeRecord
+from ..schedules import Every, Schedule
 from .files import atomic_write
 
 if TYPE_CHECKING:  # annotations only: the simulation pulls in the kernels
@@ -158,11 +159,12 @@ def load_current(directory: Path) -> Checkpoint:
 
 
 class Checkpointer(Callback):
-    """Checkpoint every `every` shakes and after the last one."""
+    """Checkpoint on a schedule (`every`: a `tiheap.schedules.Schedule`, or n for
+    `Every(n)`: every n shakes and after the last one); never at k = 0."""
 
-    def __init__(self, directory: Path, every: int, arch: str) -> None:
+    def __init__(self, directory: Path, every: int | Schedule, arch: str) -> None:
         self.directory = Path(directory)
-        self.every = max(1, int(every))
+        self.schedule = every if isinstance(every, Schedule) else Every(max(1, int(every)))
         self.arch = arch
 
     def __call__(self, sim: Simulation, record: ShakeRecord) -> None:

@@ -17,7 +17,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..callbacks import Callback
+from ..errors import SimulationGuardError
 from ..records import SERIES_COLUMNS, ShakeRecord
+from ..schedules import AtEnd, Every, Schedule
 from .files import atomic_write, npy_bytes
 from .frames import render_frame, write_png
 from .movie import MovieWriter
@@ -100,7 +102,8 @@ def downsample(n: np.ndarray, side: int = SNAPSHOT_SIDE) -> np.ndarray:
 
 
 class FrameWriter(Callback):
-    """Density snapshots every `every` shakes; PNG frames and a movie of them.
+    """Density snapshots on a schedule (`every`: a `tiheap.schedules.Schedule`, or
+    n for `Every(n)`: every n shakes and the last); PNG frames and a movie of them.
 
     Each snapshot (reduced to <= 512^2) is saved at once as
     snapshots/n_KKKKK.npy, so an interrupted run keeps them; frames are
@@ -108,12 +111,12 @@ class FrameWriter(Callback):
     granular gas) to the largest density met (bright, the heaplets).
     """
 
-    def __init__(self, snapshot_dir: Path, frame_dir: Path, every: int, movie: str = "gif",
-                 movie_path: Path | None = None, fps: float = 8.0,
+    def __init__(self, snapshot_dir: Path, frame_dir: Path, every: int | Schedule,
+                 movie: str = "gif", movie_path: Path | None = None, fps: float = 8.0,
                  resume_at: int | None = None) -> None:
         self.snapshot_dir = Path(snapshot_dir)
         self.frame_dir = Path(frame_dir)
-        self.every = max(1, int(every))
+        self.schedule = every if isinstance(every, Schedule) else Every(max(1, int(every)))
         self.movie = movie
         self.movie_path = movie_path
         self.fps = fps
@@ -185,13 +188,12 @@ def _nice_ceiling(x: float) -> float:
 class FinalStateWriter(Callback):
     """final.npz with the arrays n (grains), h, u and the shake k, at the end."""
 
+    schedule = AtEnd()  # written in finish, once the run is over
+
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        self.every = 10**18  # only at the last shake (see Callback.due)
 
     def finish(self, sim: Simulation) -> None:
-        from ..errors import SimulationGuardError
-
         if isinstance(sim.error, SimulationGuardError):
             return  # the state is unphysical; the job saves the last good one instead
         a = sim.arrays()

@@ -54,7 +54,8 @@ def configure_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="before skipping a run already in the store, check the checksums of "
                    "all its arrays (default: a cheap check of its arrays and sizes)")
     p.add_argument("--no-progress", dest="progress", action="store_false",
-                   help="no progress bar (default: shown on a terminal)")
+                   help="no progress output (default: a bar on a terminal, otherwise one "
+                   "line per completed run and a status line every 30 s)")
     p.set_defaults(progress=None, func=sweep_command)
     return p
 
@@ -70,7 +71,8 @@ def sweep_command(args: argparse.Namespace) -> int:
     """Run the sweep of parsed `args`; report; return the exit code."""
     from .runner import run_sweep
 
-    progress = sys.stderr.isatty() if args.progress is None else bool(args.progress)
+    # None: a bar on a terminal, lines (one per run, a status line) otherwise.
+    progress = args.progress is not False
     try:
         result = run_sweep(args.spec, store=args.store, workers=args.workers,
                            scheduler=args.scheduler, progress=progress,

@@ -2,10 +2,12 @@
 
 The driver (this module) parses the spec, prepares the store, submits one
 task per run that is not complete yet, or per batch of compatible small runs
-(see `grouping`), and follows them with one progress bar. Workers compute
-and write their own groups (see `task` and `store`), so the driver holds no
-results and can be killed at any time: running the same
-command again skips what is complete and redoes the rest.
+(see `grouping`; "auto" batches are also cut to about BATCH_BUDGET_S of
+work, so that a kill loses little), and follows them (`tiheap.progress`: a
+bar on a terminal, lines in logs). Workers compute and write their own
+groups (see `task` and `store`), so the driver holds no results and can be
+killed at any time: running the same command again skips what is complete
+and redoes the rest.
 
 By default an embedded `LocalCluster` of single-threaded worker processes is
 started; `scheduler=` connects to a running cluster instead (an address such
@@ -25,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .. import progress as _progress
 from ..errors import UserError
 from . import store as _store
 from .lock import StoreLock
@@ -55,6 +58,13 @@ DASK_CONFIG = {
     "distributed.worker.multiprocessing-method": "spawn",
     "distributed.worker.daemon": True,
 }
+
+#: batch = "auto" cuts a batch whose estimated work (runs x shakes x L^2 x
+#: progress.SITE_SHAKE_S, divided by the task's CPU threads) is above this
+#: many seconds into nearly equal smaller ones: a killed worker or driver
+#: loses at most about this much work per worker (on the CPU; GPU tasks are
+#: not cut). Batching still pays at a few runs per task.
+BATCH_BUDGET_S = 180.0
 
 
 @dataclass
@@ -110,16 +120,24 @@ def default_store(spec_path: str | Path) -> Path:
 
 
 def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None,
-              workers: int | None = None, scheduler: Any = None, progress: bool = True,
-              retries: int = 1, verify: bool = False) -> SweepResult:
+              workers: int | None = None, scheduler: Any = None,
+              progress: bool | str | None = True, retries: int = 1, verify: bool = False,
+              report_every: float = 30.0) -> SweepResult:
     """Run the sweep described by `spec_path` into a zarr store; resumable.
 
     `store` defaults to ``<spec stem>.zarr`` beside the spec. `workers` is the
     size of the embedded LocalCluster (default: one per core, at most one per
     run). `scheduler` is an address (``tcp://host:8786``), a scheduler JSON
-    file, or a `distributed.Client`/cluster object, and replaces the embedded
-    cluster. A failed run is resubmitted `retries` times, then listed in
-    `SweepResult.failed`; bad input raises `UserError` before any work.
+    file (see `client_kwargs`), or a `distributed.Client`/cluster object, and
+    replaces the embedded cluster. A failed run is resubmitted `retries`
+    times, then listed in `SweepResult.failed`; bad input raises `UserError`
+    before any work.
+
+    `progress` (on stderr): True or None shows a bar of run-shakes with an
+    ETA on a terminal, and otherwise one line per completed run plus a status
+    line (``x/y runs, z run-shakes/s``) every `report_every` seconds and at
+    the end; "bar" or "lines" force one; False shows nothing (notes such as
+    retries then go to the ``tiheap.sweep`` logger).
 
     A run is skipped only when its group passes the cheap check against its
     manifest (arrays, shapes, chunk sizes), or with `verify` the full
@@ -138,6 +156,10 @@ def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None
     else:
         spec = load_spec(spec_path)
     store_path = Path(store if store is not None else default_store(spec_path)).absolute()
+    try:
+        mode = _progress.progress_mode(progress)
+    except ValueError as e:
+        raise UserError(str(e)) from None
     if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
         raise UserError(f"retries must be an integer >= 0, got {retries!r}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
@@ -146,6 +168,8 @@ def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None
     if workers is not None and scheduler is not None:
         raise UserError("workers applies to the embedded local cluster; with a scheduler, "
                         "size the cluster itself (e.g. cluster.scale(N))")
+    if isinstance(scheduler, str | os.PathLike):
+        client_kwargs(scheduler)  # a bad name is bad input: say so before any work
 
     runs = spec.runs()
     with StoreLock(store_path, "sweep"):
@@ -162,8 +186,8 @@ def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None
             import dask
 
             with dask.config.set(DASK_CONFIG):
-                _execute(spec, todo, store_path, result, workers, scheduler, progress,
-                         retries)
+                _execute(spec, todo, store_path, result, workers, scheduler, mode,
+                         retries, report_every)
         _store.cleanup_staging(store_path)
     result.wall_s = time.perf_counter() - t0
     return result
@@ -185,45 +209,57 @@ def _check_not_spawned_child() -> None:
 
 
 def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: SweepResult,
-             workers: int | None, scheduler: Any, progress: bool, retries: int) -> None:
+             workers: int | None, scheduler: Any, mode: str, retries: int,
+             report_every: float) -> None:
     from distributed import as_completed
-    from tqdm import tqdm
 
     from .grouping import group_runs
     from .task import run_batch, run_one
 
-    bar = tqdm(total=result.total, initial=len(result.skipped), unit="run", desc="sweep",
-               dynamic_ncols=True, file=sys.stderr, disable=not progress, smoothing=0.1)
     token = uuid.uuid4().hex[:8]
+    topic = f"tiheap-sweep-{token}"  # the tasks' start events (progress.started_event)
     meta: dict[str, tuple[list[RunSpec], int]] = {}
+    done_before = [r for r in spec.runs() if r.run_id in set(result.skipped)]
+    prog = _progress.SweepProgress(mode, result.total, len(result.skipped),
+                                   sum(r.params.shakes for r in done_before),
+                                   every=report_every)
 
     def note(msg: str) -> None:
-        # Above the bar when there is one; else a warning the caller can silence.
-        if progress:
-            bar.write(msg, file=sys.stderr)
-        else:
+        # Above the bar, or a line of the log; else a warning the caller can silence.
+        if mode == "none":
             logger.warning(msg)
+        else:
+            prog.note(msg)
 
     with contextlib.ExitStack() as stack:
+        stack.callback(prog.close)
         client = _client(stack, scheduler, workers, len(todo))
         _warn_threads(client, note)
+        if mode != "none":
+            client.subscribe_topic(topic, lambda event: prog.started(event[1]["key"]))
+            stack.callback(_quietly, client.unsubscribe_topic, topic)
+            link = _dashboard(client)
+            if link:
+                prog.note(f"tiheap sweep: Dask dashboard at {link}")
 
         def submit(group: list[RunSpec], attempt: int):
             key = f"tiheap-{group[0].run_id}-{token}-{attempt}"
             if len(group) > 1:
                 key += f"-batch{len(group)}"
             meta[key] = (group, attempt)
+            prog.add_task(key, len(group), group[0].params.shakes, group[0].params.L)
             ks = spec.snapshots.ks(group[0].params.shakes)
             if len(group) == 1:
                 run = group[0]
-                return client.submit(run_one, run.params.to_dict(), run.run_id,
-                                     str(store_path), ks, spec.arch, spec.threads, run.coords,
-                                     key=key, pure=False, retries=0)
-            runs = [{"params": r.params.to_dict(), "run_id": r.run_id, "coords": r.coords}
-                    for r in group]
-            return client.submit(run_batch, runs, str(store_path), ks, spec.arch,
-                                 spec.threads, key=key, pure=False,
-                                 retries=0)
+                fn, args = run_one, (run.params.to_dict(), run.run_id, str(store_path), ks,
+                                     spec.arch, spec.threads, run.coords)
+            else:
+                runs = [{"params": r.params.to_dict(), "run_id": r.run_id, "coords": r.coords}
+                        for r in group]
+                fn, args = run_batch, (runs, str(store_path), ks, spec.arch, spec.threads)
+            if mode != "none":  # the same task, saying when it starts
+                fn, args = _progress.started_event, (topic, key, fn, *args)
+            return client.submit(fn, *args, key=key, pure=False, retries=0)
 
         def failed(run: RunSpec, attempt: int, error: str, tb: str) -> None:
             if attempt <= retries:
@@ -231,39 +267,90 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
                 pending.add(submit([run], attempt + 1))  # a retry runs alone
             else:
                 result.failed.append(RunFailure(run.run_id, run.coords, error, attempt, tb))
-                bar.update(1)
-                bar.set_postfix(failed=len(result.failed))
+                prog.run_failed(run.run_id)
+
+        def finished(fut: Any) -> None:
+            group, attempt = meta.pop(fut.key)
+            prog.task_done(fut.key)
+            if fut.status == "finished":
+                outcomes = fut.result()
+                outcomes = outcomes if len(group) > 1 else [outcomes]
+                for run, out in zip(group, outcomes, strict=True):
+                    if "error" in out:
+                        failed(run, attempt, out["error"], out.get("traceback", ""))
+                    else:
+                        result.done.append(run.run_id)
+                        result.summaries[run.run_id] = out
+                        prog.run_done(run.run_id, run.params.shakes, out.get("wall_s", 0.0))
+            else:
+                error, tb = _describe(fut)
+                for run in group:
+                    failed(run, attempt, error, tb)
+            fut.release()
 
         # Tasks run one at a time per worker process (see task), whatever its
         # thread count: the worker count is what "auto" fills.
         tasks = group_runs(todo, spec.batch, max(1, len(_workers(client) or {})))
+        if spec.batch == "auto" and spec.arch == "cpu":
+            tasks = bound_batches(tasks, BATCH_BUDGET_S, spec.threads or 1)
+        prog.note(f"tiheap sweep: {len(todo)} of {result.total} runs to do, in {len(tasks)} "
+                  f"task{'s' if len(tasks) != 1 else ''}, into {store_path}")
         pending = as_completed([submit(g, 1) for g in tasks])
         try:
-            for fut in pending:
-                group, attempt = meta.pop(fut.key)
-                if fut.status == "finished":
-                    outcomes = fut.result()
-                    outcomes = outcomes if len(group) > 1 else [outcomes]
-                    for run, out in zip(group, outcomes, strict=True):
-                        if "error" in out:
-                            failed(run, attempt, out["error"], out.get("traceback", ""))
-                        else:
-                            result.done.append(run.run_id)
-                            result.summaries[run.run_id] = out
-                            bar.update(1)
-                else:
-                    error, tb = _describe(fut)
-                    for run in group:
-                        failed(run, attempt, error, tb)
-                fut.release()
+            while not pending.is_empty():
+                batch = pending.next_batch(block=False)
+                for fut in batch:
+                    finished(fut)
+                prog.tick()
+                if not batch:
+                    time.sleep(0.1)
         except BaseException:
             # Ctrl-C or a lost scheduler: cancel what is queued; what finished
             # is in the store, and the next invocation resumes from there.
             with contextlib.suppress(Exception):
                 client.cancel(list(pending.futures))
             raise
-        finally:
-            bar.close()
+
+
+def bound_batches(tasks: list[list[RunSpec]], budget_s: float,
+                  threads: int = 1) -> list[list[RunSpec]]:
+    """Cut every task whose estimated work is above `budget_s` seconds into
+    nearly equal tasks that are not (a single run is never cut).
+
+    The estimate is runs x shakes x L^2 x `progress.SITE_SHAKE_S` / threads,
+    a CPU figure. Order is kept.
+    """
+    out: list[list[RunSpec]] = []
+    for group in tasks:
+        p = group[0].params
+        per_run = p.shakes * p.L * p.L * _progress.SITE_SHAKE_S / max(1, threads)
+        size = max(1, int(budget_s // per_run)) if per_run > 0 else len(group)
+        n = -(-len(group) // size)
+        bounds = [round(i * len(group) / n) for i in range(n + 1)]
+        out.extend(group[a:b] for a, b in zip(bounds, bounds[1:], strict=False))
+    return out
+
+
+def _quietly(fn: Any, *args: Any) -> None:
+    with contextlib.suppress(Exception):
+        fn(*args)
+
+
+def _dashboard(client: Any) -> str | None:
+    """The scheduler's dashboard address, if it serves one: its HTTP port
+    answers 404 unless bokeh is installed where the scheduler runs."""
+    with contextlib.suppress(Exception):
+        if client.scheduler_info().get("services", {}).get("dashboard") and \
+                client.run_on_scheduler(_has_bokeh):
+            return client.dashboard_link
+    return None
+
+
+def _has_bokeh() -> bool:
+    """Run on the scheduler: whether it can draw the dashboard."""
+    import importlib.util
+
+    return importlib.util.find_spec("bokeh") is not None
 
 
 def _workers(client: Any) -> dict | None:
@@ -305,6 +392,26 @@ def local_cluster(n_workers: int) -> Any:
                         silence_logs=logging.ERROR)
 
 
+def client_kwargs(scheduler: str | os.PathLike[str]) -> dict[str, Any]:
+    """The `distributed.Client` keywords for a scheduler named by text: the
+    one rule of every command that takes ``--scheduler``.
+
+    An existing file is a scheduler file (as ``dask scheduler
+    --scheduler-file`` and dask-jobqueue's ``write_scheduler_file`` write
+    them), whatever its name; otherwise text with ``://`` or of the form
+    ``host:port`` is an address. Anything else is a `UserError`. A timeout of
+    30 s applies to connecting.
+    """
+    text = os.fspath(scheduler).strip()
+    if text and Path(text).is_file():
+        return {"scheduler_file": text, "timeout": "30s"}
+    host, _, port = text.rpartition(":")
+    if "://" in text or (host and port.isdigit()):
+        return {"address": text, "timeout": "30s"}
+    raise UserError(f"scheduler {text!r} is neither an address (tcp://host:8786) nor an "
+                    f"existing scheduler file")
+
+
 def _client(stack: contextlib.ExitStack, scheduler: Any, workers: int | None,
             n_runs: int) -> Any:
     """A Client on the embedded cluster or on the one `scheduler` names."""
@@ -319,16 +426,11 @@ def _client(stack: contextlib.ExitStack, scheduler: Any, workers: int | None,
         return scheduler
     if isinstance(scheduler, Cluster):
         return stack.enter_context(Client(scheduler))
-    text = str(scheduler)
+    kwargs = client_kwargs(scheduler)
     try:
-        if Path(text).is_file():
-            return stack.enter_context(Client(scheduler_file=text, timeout="30s"))
-        if "://" in text or ":" in text:
-            return stack.enter_context(Client(text, timeout="30s"))
+        return stack.enter_context(Client(**kwargs))
     except OSError as e:
-        raise UserError(f"cannot connect to the dask scheduler {text}: {e}") from None
-    raise UserError(f"scheduler {text!r} is neither an address (tcp://host:8786) nor an "
-                    f"existing scheduler file")
+        raise UserError(f"cannot connect to the dask scheduler {scheduler}: {e}") from None
 
 
 def _warn_threads(client: Any, note: Any) -> None:

@@ -11,10 +11,10 @@ A sweep file looks like::
     nbar = [1.0, 2.0]
     seeds = 4         # a count n means seeds 0..n-1; or a list of ints
 
-    [snapshots]       # density frames kept per run: one of
-    log = 10          #   M log-spaced shakes including 0 and K (the default)
-    # every = 20      #   every N shakes (and K)
-    # at = [0, 10, 100]
+    [snapshots]       # density frames kept per run (a tiheap.schedules.Schedule): one of
+    log = 10          #   M log-spaced shakes including 0 and K (the default; LogSpaced)
+    # every = 20      #   every N shakes (and K; Every)
+    # at = [0, 10, 100]   # (AtShakes)
 
     [run]             # optional: where the kernels run inside each task
     arch = "cpu"
@@ -32,12 +32,13 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ..errors import ParameterError, UserError
 from ..params import Params, names, read_toml
+from ..schedules import AtShakes, Every, LogSpaced, Schedule
 
 #: Top-level tables a sweep file may have.
 TABLES = ("base", "axes", "snapshots", "run")
@@ -45,42 +46,12 @@ TABLES = ("base", "axes", "snapshots", "run")
 RUN_DEFAULTS: dict[str, Any] = {"arch": "cpu", "threads": 1, "batch": "auto"}
 #: Default number of log-spaced snapshots per run.
 DEFAULT_LOG_SNAPSHOTS = 10
+#: The snapshots of a run when [snapshots] says nothing.
+DEFAULT_SNAPSHOTS = LogSpaced(DEFAULT_LOG_SNAPSHOTS)
 #: Length of the parameter hash in a run id (hex digits, 40 bits).
 HASH_DIGITS = 10
 #: Longest readable part of a run id (it names a directory).
 MAX_LABEL = 200
-
-
-@dataclass(frozen=True)
-class SnapshotSpec:
-    """Which shakes of a run keep a density snapshot: mode is every, log or at."""
-
-    mode: str = "log"
-    value: int | tuple[int, ...] = DEFAULT_LOG_SNAPSHOTS
-
-    def ks(self, shakes: int) -> list[int]:
-        """The snapshot shakes of a run of `shakes` shakes, sorted, without repeats."""
-        K = int(shakes)
-        if self.mode == "every":
-            ks = set(range(0, K + 1, int(self.value))) | {K}
-        elif self.mode == "log":
-            m = int(self.value)
-            if m <= 0:
-                return []
-            ks = {0}
-            if m >= 2 and K >= 1:
-                # m - 1 points log-spaced over [1, K] plus k = 0; rounding may
-                # merge neighbours on short runs (then fewer than m).
-                for i in range(m - 1):
-                    t = i / (m - 2) if m > 2 else 1.0
-                    ks.add(min(K, max(1, round(K**t))))
-        else:
-            ks = {k for k in self.value if k <= K}
-        return sorted(ks)
-
-    def to_dict(self) -> dict[str, Any]:
-        v = self.value
-        return {self.mode: list(v) if isinstance(v, tuple) else v}
 
 
 @dataclass(frozen=True)
@@ -103,7 +74,9 @@ class SweepSpec:
 
     base: dict[str, Any]
     axes: dict[str, tuple[Any, ...]]
-    snapshots: SnapshotSpec = field(default_factory=SnapshotSpec)
+    #: Which shakes of each run keep a density snapshot; its `to_dict` is the
+    #: [snapshots] table as the store records it ({"log": 10}, {"every": 20}, ...).
+    snapshots: Schedule = DEFAULT_SNAPSHOTS
     arch: str = "cpu"
     threads: int = 1
     batch: int | str = "auto"
@@ -184,10 +157,10 @@ def parse_spec(data: dict[str, Any], source: str | Path | None = None) -> SweepS
                         f"runs simulated together in one task; 1: never batch), got {b!r}")
     spec = SweepSpec(base=base, axes=axes, snapshots=snapshots, arch=run["arch"].lower(),
                      threads=th, batch=b, source=Path(source) if source is not None else None)
-    if snapshots.mode == "at":
+    if isinstance(snapshots, AtShakes):
         k_max = max(p.params.shakes for p in spec.runs())
-        if max(snapshots.value, default=0) > k_max:
-            raise UserError(f"{where}: snapshots.at has shake {max(snapshots.value)} beyond "
+        if max(snapshots.shakes, default=0) > k_max:
+            raise UserError(f"{where}: snapshots.at has shake {max(snapshots.shakes)} beyond "
                             f"the last shake {k_max}")
     else:
         spec.runs()  # validates every combination, one line naming the bad one
@@ -230,7 +203,7 @@ def _parse_axes(raw: dict[str, Any], base: dict[str, Any], where: str) -> dict[s
     return axes
 
 
-def _parse_snapshots(raw: dict[str, Any], where: str) -> SnapshotSpec:
+def _parse_snapshots(raw: dict[str, Any], where: str) -> Schedule:
     modes = [k for k in raw if k in ("every", "log", "at")]
     unknown = [k for k in raw if k not in ("every", "log", "at")]
     if unknown:
@@ -240,7 +213,7 @@ def _parse_snapshots(raw: dict[str, Any], where: str) -> SnapshotSpec:
         raise UserError(f"{where}: give one of snapshots.every, .log, .at, not "
                         f"{' and '.join(modes)}")
     if not modes:
-        return SnapshotSpec()
+        return DEFAULT_SNAPSHOTS
     mode = modes[0]
     value = raw[mode]
 
@@ -251,16 +224,16 @@ def _parse_snapshots(raw: dict[str, Any], where: str) -> SnapshotSpec:
         if not is_int(value) or value < 1:
             raise UserError(f"{where}: snapshots.every must be a positive integer, "
                             f"got {value!r}")
-        return SnapshotSpec("every", value)
+        return Every(value)
     if mode == "log":
         if not is_int(value) or value < 0:
             raise UserError(f"{where}: snapshots.log must be an integer >= 0 (0: none), "
                             f"got {value!r}")
-        return SnapshotSpec("log", value)
+        return LogSpaced(value)
     if not isinstance(value, list) or not all(is_int(v) and v >= 0 for v in value):
         raise UserError(f"{where}: snapshots.at must be a list of shakes (integers >= 0), "
                         f"got {value!r}")
-    return SnapshotSpec("at", tuple(sorted(set(value))))
+    return AtShakes(tuple(value))
 
 
 def _params(base: dict[str, Any], coords: dict[str, Any], source: Path | None) -> Params:

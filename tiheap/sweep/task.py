@@ -19,38 +19,25 @@ from typing import Any
 import numpy as np
 
 from .. import backend, provenance
+from ..callbacks import Callback
 from ..params import Params
 from ..records import SERIES_COLUMNS
+from ..schedules import AtShakes, Schedule
 from . import store
 
 
-class _Snapshots:
-    """Callback keeping the density (grains, float32) at the chosen shakes."""
+class _Snapshots(Callback):
+    """Keeps the density (grains, float32) at the shakes of its schedule: of one
+    run, (L, L), or of every replica of a batch, (R, L, L)."""
 
-    every = 1
-
-    def __init__(self, ks: list[int]) -> None:
-        self.ks = set(int(k) for k in ks)
+    def __init__(self, schedule: Schedule) -> None:
+        self.schedule = schedule
         self.k: list[int] = []
         self.frames: list[np.ndarray] = []
 
-    def start(self, sim: Any) -> None:
-        pass
-
-    def due(self, k: int, last: int) -> bool:
-        return k in self.ks
-
     def __call__(self, sim: Any, record: Any) -> None:
-        self.take(record.k, sim.density())
-
-    def take(self, k: int, density: np.ndarray) -> None:
-        """Keep `density` (one lattice, or R of them) if k is a snapshot shake."""
-        if k in self.ks and k not in self.k:
-            self.k.append(k)
-            self.frames.append(density.astype(np.float32))
-
-    def finish(self, sim: Any) -> None:
-        pass
+        self.k.append(sim.k)
+        self.frames.append(sim.density().astype(np.float32))
 
 
 #: Taichi is not thread-safe: a worker with several threads must not run two
@@ -83,7 +70,7 @@ def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
     running = backend.init(arch, threads)
     from ..simulation import Simulation  # Taichi: only in the worker, after backend.init
 
-    snaps = _Snapshots(snapshot_ks)
+    snaps = _Snapshots(AtShakes(tuple(snapshot_ks)))
     with Simulation(params, [snaps]) as sim:
         records = sim.run()
     return _write(store_path, run_id, params, coords, records, snaps.k, snaps.frames,
@@ -145,9 +132,9 @@ def _run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[in
         running = backend.init(arch, threads)
         from ..batch import Batch  # Taichi: only in the worker, after backend.init
 
-        snaps = _Snapshots(snapshot_ks)  # frames of all replicas, (R, L, L) each
-        with Batch(params) as batch:
-            records = batch.run(on_shake=lambda b, k: snaps.take(k, b.density()))
+        snaps = _Snapshots(AtShakes(tuple(snapshot_ks)))  # frames of all replicas
+        with Batch(params, [snaps]) as batch:
+            records = batch.run()
         for r, run in enumerate(todo):
             outcomes[run["run_id"]] = _write(
                 store_path, run["run_id"], params[r], run.get("coords"), records[r], snaps.k,

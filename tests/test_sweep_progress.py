@@ -1,0 +1,134 @@
+"""What a sweep's driver shows (tiheap.progress.SweepProgress), how it reads
+--scheduler (runner.client_kwargs) and how "auto" batches are bounded in
+time (runner.bound_batches). No Dask cluster, no Taichi: a fake clock and a
+text stream. The lines of a real sweep without a terminal are checked in
+tests/test_cluster.py."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import pytest
+
+from tiheap import progress as pg
+from tiheap.errors import UserError
+from tiheap.params import Params
+from tiheap.sweep.runner import bound_batches, client_kwargs
+from tiheap.sweep.spec import RunSpec
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_lines_one_per_run_and_a_periodic_status() -> None:
+    clock, out = Clock(), io.StringIO()
+    p = pg.SweepProgress("lines", runs_total=5, runs_skipped=1, shakes_skipped=10, every=30,
+                         clock=clock, stream=out)
+    p.add_task("a", runs=2, shakes=10, L=16)
+    p.add_task("b", runs=2, shakes=10, L=16)
+    p.started("a")
+    clock.t += 10
+    p.tick()
+    assert out.getvalue() == ""  # not yet `every` seconds
+    clock.t += 25
+    p.tick()
+    line = out.getvalue().splitlines()[-1]
+    # Nothing finished: 35 s at the prior speed would be all of a's 20
+    # run-shakes, but a running task is credited at most 95% of its work.
+    assert line == "tiheap sweep: 1/5 runs, 0.543 run-shakes/s, about 39 s left (1 task running)"
+    p.task_done("a")
+    p.run_done("r1", 10, 3.0)
+    p.run_done("r2", 10, 3.0)
+    assert out.getvalue().splitlines()[-2:] == ["tiheap sweep: done 2/5: r1 (10 shakes, 3.0 s)",
+                                                "tiheap sweep: done 3/5: r2 (10 shakes, 3.0 s)"]
+    p.started("b")
+    p.task_done("b")
+    p.run_failed("r3")
+    p.run_done("r4", 10, 1.0)
+    p.close()
+    assert out.getvalue().splitlines()[-1] == \
+        "tiheap sweep: 4/5 runs (1 failed), 1.14 run-shakes/s"
+
+
+def test_estimate_learns_the_speed_and_never_goes_back() -> None:
+    clock = Clock()
+    p = pg.SweepProgress("none", runs_total=3, clock=clock, stream=io.StringIO())
+    p.add_task("a", 1, 100, L=10)
+    p.add_task("b", 2, 100, L=10)
+    assert p.site_shakes_per_s() == 1 / pg.SITE_SHAKE_S  # the prior
+    p.started("a")
+    p.started("b")
+    clock.t += 10
+    p.task_done("a")  # 100 run-shakes of 100 sites in 10 s: 1000 site-shakes/s
+    assert p.site_shakes_per_s() == pytest.approx(1000)
+    assert p.estimate() == pytest.approx(100 + 10 * 1000 / 100)  # b: 100 of its 200
+    p.task_done("b")
+    p.add_task("c", 1, 100, L=10)  # a retry adds work: nothing done is taken back
+    assert p.estimate() == 300 and p.work_total == 400
+
+
+def test_bar_mode_writes_notes_above_the_bar() -> None:
+    out = io.StringIO()
+    p = pg.SweepProgress("bar", runs_total=1, stream=out)
+    p.add_task("a", 1, 5, L=8)
+    p.note("tiheap sweep: hello")
+    p.started("a")
+    p.task_done("a")
+    p.run_done("r", 5, 0.1)
+    p.close()
+    text = out.getvalue()
+    assert "tiheap sweep: hello" in text and "5/5" in text and "run-shake" in text
+
+
+def test_progress_mode() -> None:
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    assert pg.progress_mode(True, Tty()) == "bar"
+    assert pg.progress_mode(None, io.StringIO()) == "lines"
+    assert pg.progress_mode(False) == "none"
+    assert pg.progress_mode("lines", Tty()) == "lines"
+    with pytest.raises(ValueError, match="progress must be"):
+        pg.progress_mode("loud")
+
+
+def test_started_event_outside_a_worker_just_runs() -> None:
+    assert pg.started_event("topic", "key", divmod, 7, 2) == (3, 1)
+
+
+def test_client_kwargs_one_rule(tmp_path: Path) -> None:
+    f = tmp_path / "sched"  # any existing file is a scheduler file, whatever its name
+    f.write_text("{}")
+    assert client_kwargs(str(f)) == {"scheduler_file": str(f), "timeout": "30s"}
+    assert client_kwargs(f)["scheduler_file"] == str(f)
+    assert client_kwargs("tcp://10.0.0.1:8786")["address"] == "tcp://10.0.0.1:8786"
+    assert client_kwargs("node7:8786")["address"] == "node7:8786"
+    for bad in ("missing.json", "node7", "", str(tmp_path)):
+        with pytest.raises(UserError, match="neither an address"):
+            client_kwargs(bad)
+
+
+def _runs(n: int, L: int, shakes: int) -> list[RunSpec]:
+    return [RunSpec(f"r{i}", Params(L=L, shakes=shakes, seed=i), {"seed": i})
+            for i in range(n)]
+
+
+def test_bound_batches_cuts_long_batches_only() -> None:
+    # 64 runs of L = 128, 200 shakes: ~16 s each by the estimate.
+    per_run = 200 * 128 * 128 * pg.SITE_SHAKE_S
+    runs = _runs(64, 128, 200)
+    tasks = bound_batches([runs[:40], runs[40:63], runs[63:]], budget_s=180)
+    assert [len(t) for t in tasks] == [10, 10, 10, 10, 8, 7, 8, 1]  # at most 10 (164 s)
+    assert all(len(t) * per_run <= 180 for t in tasks)
+    assert [r.run_id for t in tasks for r in t] == [r.run_id for r in runs]
+    # Two threads per task: twice the runs per task; short batches are kept whole.
+    assert [len(t) for t in bound_batches([runs], 180, threads=2)] == [16, 16, 16, 16]
+    small = _runs(30, 16, 10)
+    assert bound_batches([small], 180) == [small]
