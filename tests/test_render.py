@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from tiheap.output.colormap import VIRIDIS, colorize
-from tiheap.output.font import GLYPHS, draw_text, text_size
+from tiheap.output.font import draw_text, font, text_size
 from tiheap.output.frames import BACKGROUND, render_frame, write_png
 from tiheap.output.movie import MovieWriter, write_movie
 
@@ -65,9 +65,12 @@ def test_colorize_nan_and_degenerate_range() -> None:
 def test_font_covers_required_characters() -> None:
     import string
 
-    needed = string.digits + string.ascii_letters + " =.,-+:/()_%"
-    assert set(needed) <= set(GLYPHS)
-    assert all(GLYPHS[c].any() for c in needed if c != " ")
+    # Pillow's default font: a character it lacks is drawn as the .notdef box.
+    f = font(2)
+    notdef = np.asarray(f.getmask("\u4e00")).tobytes()
+    for c in string.digits + string.ascii_letters + "=.,-+:/()_%":
+        mask = np.asarray(f.getmask(c))
+        assert mask.any() and mask.tobytes() != notdef, c
 
 
 def test_draw_text_changes_pixels_within_box() -> None:

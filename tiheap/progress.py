@@ -19,9 +19,13 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from .simulation import Callback, ShakeRecord, Simulation
+from .callbacks import Callback
+
+if TYPE_CHECKING:  # annotations only: the simulation pulls in the kernels
+    from .records import ShakeRecord
+    from .simulation import Simulation
 
 #: Seconds per lattice site and shake of one replica on one CPU thread: the
 #: prior of the sweep's estimates (progress of running tasks, batch sizes;

@@ -1,148 +1,63 @@
-"""A tiny built-in 5x7 bitmap font for frame labels.
+"""Text for frame labels: Pillow's built-in font, drawn into RGB arrays.
 
-Built in so that labelling frames needs neither font files nor PIL.  The
-glyph shapes follow the classic HD44780 LCD character ROM, whose lower-case
-letters (descenders included) fit inside the same 7 rows as capitals.
-Characters without a glyph are drawn as ``?``.
+`ImageFont.load_default(size)` (Pillow >= 10.1, with FreeType, as every
+Pillow wheel has) is Aileron Regular embedded in Pillow itself: anti-aliased,
+at any size, with no font file to find. Pillow comes with imageio anyway.
+`draw_text` draws with `ImageDraw` onto the part of the frame the text
+covers (the rest of the frame is not copied).
+
+Sizes are integer steps, `scale`, of `PX_PER_SCALE` pixels of font size, so
+that layouts (frames, montages) grow their text in whole steps; every box is
+one line of the font's full height (ascent + descent) per line of text,
+whatever the letters, so lines of different text line up.
 """
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Sequence
 
 import numpy as np
+from PIL import Image, ImageDraw, ImageFont
 
-GLYPH_W = 5
-GLYPH_H = 7
-_ADVANCE = GLYPH_W + 1  # one blank column between glyphs
-_LINE_ADVANCE = GLYPH_H + 2  # two blank rows between lines
-
-# Each glyph: 7 rows of 5 columns, "#" = ink.
-_GLYPH_ROWS: dict[str, str] = {
-    " ": "..... ..... ..... ..... ..... ..... .....",
-    "0": ".###. #...# #..## #.#.# ##..# #...# .###.",
-    "1": "..#.. .##.. ..#.. ..#.. ..#.. ..#.. .###.",
-    "2": ".###. #...# ....# ...#. ..#.. .#... #####",
-    "3": "##### ...#. ..#.. ...#. ....# #...# .###.",
-    "4": "...#. ..##. .#.#. #..#. ##### ...#. ...#.",
-    "5": "##### #.... ####. ....# ....# #...# .###.",
-    "6": "..##. .#... #.... ####. #...# #...# .###.",
-    "7": "##### ....# ...#. ..#.. .#... .#... .#...",
-    "8": ".###. #...# #...# .###. #...# #...# .###.",
-    "9": ".###. #...# #...# .#### ....# ...#. .##..",
-    "A": ".###. #...# #...# #...# ##### #...# #...#",
-    "B": "####. #...# #...# ####. #...# #...# ####.",
-    "C": ".###. #...# #.... #.... #.... #...# .###.",
-    "D": "###.. #..#. #...# #...# #...# #..#. ###..",
-    "E": "##### #.... #.... ####. #.... #.... #####",
-    "F": "##### #.... #.... ####. #.... #.... #....",
-    "G": ".###. #...# #.... #.### #...# #...# .####",
-    "H": "#...# #...# #...# ##### #...# #...# #...#",
-    "I": ".###. ..#.. ..#.. ..#.. ..#.. ..#.. .###.",
-    "J": "..### ...#. ...#. ...#. ...#. #..#. .##..",
-    "K": "#...# #..#. #.#.. ##... #.#.. #..#. #...#",
-    "L": "#.... #.... #.... #.... #.... #.... #####",
-    "M": "#...# ##.## #.#.# #.#.# #...# #...# #...#",
-    "N": "#...# #...# ##..# #.#.# #..## #...# #...#",
-    "O": ".###. #...# #...# #...# #...# #...# .###.",
-    "P": "####. #...# #...# ####. #.... #.... #....",
-    "Q": ".###. #...# #...# #...# #.#.# #..#. .##.#",
-    "R": "####. #...# #...# ####. #.#.. #..#. #...#",
-    "S": ".#### #.... #.... .###. ....# ....# ####.",
-    "T": "##### ..#.. ..#.. ..#.. ..#.. ..#.. ..#..",
-    "U": "#...# #...# #...# #...# #...# #...# .###.",
-    "V": "#...# #...# #...# #...# #...# .#.#. ..#..",
-    "W": "#...# #...# #...# #.#.# #.#.# #.#.# .#.#.",
-    "X": "#...# #...# .#.#. ..#.. .#.#. #...# #...#",
-    "Y": "#...# #...# #...# .#.#. ..#.. ..#.. ..#..",
-    "Z": "##### ....# ...#. ..#.. .#... #.... #####",
-    "a": "..... ..... .###. ....# .#### #...# .####",
-    "b": "#.... #.... #.##. ##..# #...# #...# ####.",
-    "c": "..... ..... .###. #.... #.... #...# .###.",
-    "d": "....# ....# .##.# #..## #...# #...# .####",
-    "e": "..... ..... .###. #...# ##### #.... .###.",
-    "f": "..##. .#..# .#... ###.. .#... .#... .#...",
-    "g": "..... .#### #...# #...# .#### ....# .###.",
-    "h": "#.... #.... #.##. ##..# #...# #...# #...#",
-    "i": "..#.. ..... .##.. ..#.. ..#.. ..#.. .###.",
-    "j": "...#. ..... ..##. ...#. ...#. #..#. .##..",
-    "k": "#.... #.... #..#. #.#.. ##... #.#.. #..#.",
-    "l": ".##.. ..#.. ..#.. ..#.. ..#.. ..#.. .###.",
-    "m": "..... ..... ##.#. #.#.# #.#.# #...# #...#",
-    "n": "..... ..... #.##. ##..# #...# #...# #...#",
-    "o": "..... ..... .###. #...# #...# #...# .###.",
-    "p": "..... ..... ####. #...# ####. #.... #....",
-    "q": "..... ..... .##.# #..## .#### ....# ....#",
-    "r": "..... ..... #.##. ##..# #.... #.... #....",
-    "s": "..... ..... .###. #.... .###. ....# ####.",
-    "t": ".#... .#... ###.. .#... .#... .#..# ..##.",
-    "u": "..... ..... #...# #...# #...# #..## .##.#",
-    "v": "..... ..... #...# #...# #...# .#.#. ..#..",
-    "w": "..... ..... #...# #...# #.#.# #.#.# .#.#.",
-    "x": "..... ..... #...# .#.#. ..#.. .#.#. #...#",
-    "y": "..... ..... #...# #...# .#### ....# .###.",
-    "z": "..... ..... ##### ...#. ..#.. .#... #####",
-    "=": "..... ..... ##### ..... ##### ..... .....",
-    ".": "..... ..... ..... ..... ..... .##.. .##..",
-    ",": "..... ..... ..... ..... .##.. ..#.. .#...",
-    "-": "..... ..... ..... ##### ..... ..... .....",
-    "+": "..... ..#.. ..#.. ##### ..#.. ..#.. .....",
-    ":": "..... .##.. .##.. ..... .##.. .##.. .....",
-    "/": "..... ....# ...#. ..#.. .#... #.... .....",
-    "(": "...#. ..#.. .#... .#... .#... ..#.. ...#.",
-    ")": ".#... ..#.. ...#. ...#. ...#. ..#.. .#...",
-    "_": "..... ..... ..... ..... ..... ..... #####",
-    "%": "##... ##..# ...#. ..#.. .#... #..## ...##",
-    "?": ".###. #...# ....# ...#. ..#.. ..... ..#..",
-    "!": "..#.. ..#.. ..#.. ..#.. ..#.. ..... ..#..",
-    "*": "..... ..#.. #.#.# .###. #.#.# ..#.. .....",
-    "<": "...#. ..#.. .#... #.... .#... ..#.. ...#.",
-    ">": ".#... ..#.. ...#. ....# ...#. ..#.. .#...",
-    "[": ".###. .#... .#... .#... .#... .#... .###.",
-    "]": ".###. ...#. ...#. ...#. ...#. ...#. .###.",
-}
+#: Font size (pixels per em) of one scale step: capitals 7 px high at scale 1, 14 at 2,
+#: as the bitmap font this replaced (a line is 1.25 em: 13 px at scale 1, 25 at 2).
+PX_PER_SCALE = 10
 
 
-def _parse(rows: str) -> np.ndarray:
-    grid = np.array([[c == "#" for c in row] for row in rows.split()], dtype=bool)
-    if grid.shape != (GLYPH_H, GLYPH_W):  # catches typos in the table above
-        raise ValueError(f"bad glyph definition: {rows!r}")
-    return grid
+def _check_scale(scale: int) -> None:
+    if int(scale) != scale or scale < 1:
+        raise ValueError(f"scale must be a positive integer, got {scale!r}")
 
 
-GLYPHS: dict[str, np.ndarray] = {ch: _parse(rows) for ch, rows in _GLYPH_ROWS.items()}
-
-
-def _glyph(ch: str) -> np.ndarray:
-    return GLYPHS.get(ch, GLYPHS["?"])
-
-
-def text_size(text: str, scale: int = 2) -> tuple[int, int]:
-    """Pixel ``(width, height)`` that ``draw_text`` covers for ``text`` at ``scale``.
-
-    Lines are separated by ``"\\n"``; no trailing spacing is counted, so the
-    box is tight and callers can centre or right-align with it.
-    """
+@functools.cache
+def font(scale: int = 2) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
+    """Pillow's default font at `scale` (cached: loading takes ~1 ms)."""
     _check_scale(scale)
+    return ImageFont.load_default(PX_PER_SCALE * int(scale))
+
+
+def _line_h(scale: int) -> int:
+    f = font(scale)
+    if isinstance(f, ImageFont.FreeTypeFont):
+        ascent, descent = f.getmetrics()
+        return ascent + descent
+    return f.getbbox("Ag")[3]  # Pillow without FreeType: its small bitmap font
+
+
+@functools.lru_cache(maxsize=4096)  # labels repeat from frame to frame; 0.2 ms each
+def text_size(text: str, scale: int = 2) -> tuple[int, int]:
+    """Pixel ``(width, height)`` of the box `draw_text` fills for `text`.
+
+    Lines are separated by ``"\\n"``; the height is one font line per line
+    of text, the width that of the longest line (ink included).
+    """
+    f = font(scale)
     lines = text.split("\n")
-    longest = max(len(line) for line in lines)
-    w = (longest * _ADVANCE - 1) * scale if longest else 0
-    h = (len(lines) * _LINE_ADVANCE - (_LINE_ADVANCE - GLYPH_H)) * scale
-    return w, h
-
-
-def _text_mask(text: str, scale: int) -> np.ndarray:
-    """Boolean ink mask (h, w) for ``text`` at ``scale``."""
-    w, h = text_size(text, 1)
-    mask = np.zeros((h, w), dtype=bool)
-    for li, line in enumerate(text.split("\n")):
-        y0 = li * _LINE_ADVANCE
-        for ci, ch in enumerate(line):
-            x0 = ci * _ADVANCE
-            mask[y0 : y0 + GLYPH_H, x0 : x0 + GLYPH_W] = _glyph(ch)
-    if scale > 1:
-        mask = mask.repeat(int(scale), axis=0).repeat(int(scale), axis=1)
-    return mask
+    w = max((math.ceil(max(f.getlength(line), f.getbbox(line)[2])) if line else 0)
+            for line in lines)
+    return w, _line_h(scale) * len(lines)
 
 
 def draw_text(
@@ -153,26 +68,20 @@ def draw_text(
     scale: int = 2,
     color: Sequence[int] = (255, 255, 255),
 ) -> None:
-    """Draw ``text`` in place onto an RGB uint8 image with its top-left corner at ``(x, y)``.
-
-    Each font pixel becomes a ``scale x scale`` block.  Anything falling
-    outside the image is clipped (negative ``x``/``y`` allowed).
-    """
+    """Draw `text` in place onto an (H, W, 3) uint8 image, the top-left corner
+    of its box (`text_size`) at ``(x, y)``. Anti-aliased onto what is there;
+    anything outside the image is clipped (negative `x`, `y` allowed)."""
     if img.ndim != 3 or img.shape[2] < 3:
         raise ValueError(f"expected an (H, W, 3) image, got shape {img.shape}")
-    mask = _text_mask(text, scale)
-    mh, mw = mask.shape
+    w, h = text_size(text, scale)
     H, W = img.shape[:2]
-    # Intersection of the text box with the image, in image and mask coordinates.
-    x0, y0 = max(x, 0), max(y, 0)
-    x1, y1 = min(x + mw, W), min(y + mh, H)
-    if x0 >= x1 or y0 >= y1:
+    x0, y0 = max(int(x), 0), max(int(y), 0)
+    x1, y1 = min(int(x) + w, W), min(int(y) + h, H)
+    if x0 >= x1 or y0 >= y1 or not text.strip():
         return
-    sub = mask[y0 - y : y1 - y, x0 - x : x1 - x]
-    region = img[y0:y1, x0:x1]
-    region[sub, :3] = np.asarray(color, dtype=img.dtype)[:3]
-
-
-def _check_scale(scale: int) -> None:
-    if int(scale) != scale or scale < 1:
-        raise ValueError(f"scale must be a positive integer, got {scale!r}")
+    region = Image.fromarray(np.ascontiguousarray(img[y0:y1, x0:x1, :3]), "RGB")
+    draw, f, fill = ImageDraw.Draw(region), font(scale), tuple(int(c) for c in color[:3])
+    step = _line_h(scale)
+    for i, line in enumerate(text.split("\n")):  # anchor "la": the box top is the ascender
+        draw.text((x - x0, y - y0 + i * step), line, font=f, fill=fill, anchor="la")
+    img[y0:y1, x0:x1, :3] = np.asarray(region)

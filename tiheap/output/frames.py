@@ -3,7 +3,8 @@
 Layout: the viridis-coloured field on top (integer nearest-neighbour
 upscaling for small lattices, block-mean downsampling for huge ones), then
 a dark strip *below* it with the label and a small colour bar annotated with
-``vmin``/``vmax``.  The field itself is never covered by text.  Both output
+``vmin``/``vmax``, in Pillow's built-in font (see `font`: anti-aliased, about
+1 ms a frame).  The field itself is never covered by text.  Both output
 dimensions are padded to multiples of 16 so H.264 encoders (macroblock size
 16, yuv420p) take the frames without rescaling.
 """
