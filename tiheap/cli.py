@@ -150,6 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="write the results here (default: STORE/analysis.json)")
     an.add_argument("--boot", type=_number(int), default=200, metavar="N",
                     help="bootstrap resamples over seeds (default: 200)")
+    an.add_argument("--plot", action="store_true",
+                    help="a run directory only: also draw V.png, V(k) with its stage fit "
+                    "(needs matplotlib)")
 
     mv = sub.add_parser("movie", help="movies of a sweep's (or a run's) density snapshots",
                         description="One movie per run under STORE/movies/, or with --montage "
@@ -234,7 +237,14 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.boot < 0:
                 raise UserError("--boot must be >= 0")
-            return analyze_command(args.store, json_path=args.json, n_boot=args.boot)
+            if args.plot:
+                from .output import vplot
+
+                vplot.run_dir_series(args.store)  # a run directory, or exit 2 before fitting
+            code = analyze_command(args.store, json_path=args.json, n_boot=args.boot)
+            if args.plot and (png := vplot.plot_run_dir(args.store)) is not None:
+                print(f"plot in {png}")
+            return code
         if args.command == "movie":
             from .movies import movie_command
 

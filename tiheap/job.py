@@ -190,6 +190,9 @@ def _drive(sim, out: Path, opts: RunOptions, arch, every: int, t0: float,
                            f"{sim.last_good_state()[0]}) is saved in {saved}") from None
     finally:
         sim.close()
+    from .output.vplot import write_run_plot  # V.png; without matplotlib, one line
+
+    outputs["V plot"] = write_run_plot(out, records, params, quiet=opts.quiet)
     wall = time.perf_counter() - t0
     return RunResult(out=out, params=params, arch=arch.describe(), records=records,
                      wall_s=wall, shake_wall_s=sum(r.wall_s for r in records[1:]),
