@@ -7,6 +7,7 @@ import pytest
 from conftest import record_dicts, small_params
 
 from tiheap.batch import Batch, batch_key, check_batchable
+from tiheap.callbacks import Callback
 from tiheap.errors import ParameterError, SimulationGuardError
 from tiheap.simulation import Simulation
 
@@ -88,3 +89,48 @@ def test_grouping_memory_estimate_matches_the_fields(pooled_state):
     from tiheap.sweep.grouping import BYTES_PER_SITE
 
     assert pooled_state(8).bytes_per_site() == BYTES_PER_SITE
+
+
+class _Frames(Callback):
+    """Keeps (k, density) at the shakes of its schedule, of a run or a batch."""
+
+    def __init__(self, schedule):
+        self.schedule = schedule
+        self.got = []
+
+    def __call__(self, sim, record):
+        self.got.append((sim.k, sim.density().copy()))
+
+
+def test_batch_callbacks_on_schedules_match_single_runs():
+    """A Batch calls callbacks as a Simulation does: same shakes, and each
+    replica's slice of the batch density is what the run alone gives."""
+    from tiheap.schedules import AtShakes, Every
+
+    params = [small_params(12, **kw) for kw in REPLICAS[:2]]
+    at, every = _Frames(AtShakes((0, 2, 3))), _Frames(Every(2))
+    ends = []
+
+    class _End(Callback):
+        def finish(self, sim):
+            ends.append(sim.k)
+
+    with Batch(params, [at, every, _End()]) as batch:
+        batch.run(3)
+    assert [k for k, _ in at.got] == [0, 2, 3] and [k for k, _ in every.got] == [0, 2, 3]
+    assert ends == [3]
+    for r, p in enumerate(params):
+        alone = _Frames(AtShakes((0, 2, 3)))
+        with Simulation(p, [alone]) as sim:
+            sim.run(3)
+        for (k, a), (k1, b) in zip(at.got, alone.got, strict=True):
+            assert k == k1
+            np.testing.assert_array_equal(a[r], b)
+
+
+def test_batch_on_shake_still_works_but_is_deprecated():
+    seen = []
+    with Batch([small_params(8)]) as batch:
+        with pytest.warns(DeprecationWarning, match="on_shake"):
+            batch.run(2, on_shake=lambda b, k: seen.append(k))
+    assert seen == [0, 1, 2]

@@ -1,5 +1,5 @@
 """The callback protocol of the shake loop: what a writer, a progress bar or a
-check implements to be attached to a `Simulation`.
+check implements to be attached to a `Simulation` or a `Batch`.
 
 Imports no Taichi (writers and their tests can use it anywhere).
 """
@@ -8,18 +8,22 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from .schedules import Every, Schedule
+
 if TYPE_CHECKING:  # annotations only: the simulation pulls in the kernels
     from .records import ShakeRecord
     from .simulation import Simulation
 
 
 class Callback:
-    """Something called after every `every`-th shake (and once at k = 0).
+    """Something called at the shakes its `schedule` says (default: every shake,
+    k = 0 included; see `tiheap.schedules`).
 
-    Subclasses override any of `start`, `__call__` and `finish`.
+    Subclasses override any of `start`, `__call__` and `finish`. Attached to a
+    `Batch`, `__call__` gets the batch and the list of its replicas' records.
     """
 
-    every: int = 1
+    schedule: Schedule = Every(1)
 
     def start(self, sim: Simulation) -> None:  # noqa: B027 - optional hook
         pass
@@ -31,4 +35,13 @@ class Callback:
         pass
 
     def due(self, k: int, last: int) -> bool:
-        return k % self.every == 0 or k == last
+        return self.schedule.due(k, last)
+
+    @property
+    def every(self) -> int | None:
+        """The older spelling of ``schedule = Every(n)``: n, or None for another schedule."""
+        return self.schedule.n if isinstance(self.schedule, Every) else None
+
+    @every.setter
+    def every(self, n: int) -> None:
+        self.schedule = Every(int(n))

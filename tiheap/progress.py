@@ -145,13 +145,7 @@ class SweepProgress:
         self.t0 = clock()
         self._last_line = self.t0
         self._last_draw = -float("inf")
-        self._bar = None
-        if mode == "bar":
-            from tqdm import tqdm
-
-            self._bar = tqdm(total=shakes_skipped, initial=shakes_skipped, unit="run-shake",
-                             desc="sweep", dynamic_ncols=True, file=self.stream,
-                             smoothing=0.05)
+        self._bar = None  # drawn from the first tick, once the tasks are known
 
     @property
     def stream(self) -> Any:
@@ -164,6 +158,18 @@ class SweepProgress:
             self.work_total += runs * shakes
         if self._bar is not None:
             self._bar.total = self.work_total
+
+    def _draw_bar(self) -> None:
+        if self._bar is None:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=self.work_total, initial=self.work_before,
+                             unit=" run-shakes", desc="sweep", dynamic_ncols=True,
+                             file=self.stream, smoothing=0.05)
+        self._bar.update(int(self.estimate()) - self._bar.n)
+        post = f"{self.runs_complete}/{self.runs_total}"
+        self._bar.set_postfix_str(f"runs {post}" + (
+            f", {self.runs_failed} failed" if self.runs_failed else ""))
 
     def started(self, key: str) -> None:
         with self._lock:
@@ -193,8 +199,10 @@ class SweepProgress:
         self.runs_failed += 1
 
     def note(self, msg: str) -> None:
-        if self._bar is not None:
-            self._bar.write(msg, file=self.stream)
+        if self.mode == "bar":
+            from tqdm import tqdm
+
+            tqdm.write(msg, file=self.stream)  # above the bar, if it is drawn yet
         elif self.mode == "lines":
             self._print(msg)
 
@@ -241,21 +249,17 @@ class SweepProgress:
     # ---- drawing --------------------------------------------------------
     def tick(self) -> None:
         now = self.clock()
-        if self._bar is not None:
+        if self.mode == "bar":
             if now - self._last_draw >= self.refresh:
                 self._last_draw = now
-                self._bar.update(int(self.estimate()) - self._bar.n)
-                post = f"{self.runs_complete}/{self.runs_total}"
-                self._bar.set_postfix_str(f"runs {post}" + (
-                    f", {self.runs_failed} failed" if self.runs_failed else ""))
+                self._draw_bar()
         elif self.mode == "lines" and now - self._last_line >= self.every:
             self._last_line = now
             self._print(self.status())
 
     def close(self) -> None:
-        if self._bar is not None:
-            self._last_draw = -float("inf")
-            self.tick()
+        if self.mode == "bar":
+            self._draw_bar()
             self._bar.close()
             self._bar = None
         elif self.mode == "lines":
