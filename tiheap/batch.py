@@ -21,7 +21,7 @@ from .callbacks import Callback
 from .errors import ParameterError
 from .params import Params
 from .records import ShakeRecord
-from .simulation import PooledLattices, advance, mass_quanta, observe_replicas
+from .simulation import PooledLattices, _observe_every, advance, mass_quanta, observe_replicas
 
 #: What may differ between the replicas of one batch.
 REPLICA_FIELDS = ("seed", "gamma", "nbar", "delta")
@@ -58,12 +58,14 @@ class Batch(PooledLattices):
     Starts Taichi on the CPU if nothing started it yet.
     """
 
-    def __init__(self, params: Sequence[Params], callbacks: Iterable[Callback] = ()) -> None:
+    def __init__(self, params: Sequence[Params], callbacks: Iterable[Callback] = (),
+                 observe_every: int | None = None) -> None:
         params = tuple(params)
         check_batchable(params)
         self.params = params
         self.callbacks: list[Callback] = list(callbacks)
         self.error: BaseException | None = None
+        self.observe_every = _observe_every(observe_every, params[0].L)  # as Simulation
         self.R = len(params)
         self._take_state(params)
         from .kernels import observe
@@ -72,7 +74,7 @@ class Batch(PooledLattices):
         self.k = 0
         self.mass0 = mass_quanta(self.state)
         self.records: list[list[ShakeRecord]] = [
-            [r] for r in observe_replicas(self.state, 0, None, None, 0.0)]
+            [r] for r in observe_replicas(self.state, 0, None, None, 0.0, self.observes(0))]
 
     def add_callback(self, cb: Callback) -> None:
         self.callbacks.append(cb)
@@ -93,7 +95,8 @@ class Batch(PooledLattices):
         steps = advance(self.state, self.params[0], k, self._lap)
         self.k = k
         recs = observe_replicas(self.state, k, self.mass0, steps,
-                                wall=(time.perf_counter() - t0) / self.R)
+                                wall=(time.perf_counter() - t0) / self.R,
+                                observables=self.observes(k))
         for r, rec in enumerate(recs):
             self.records[r].append(rec)
         return recs

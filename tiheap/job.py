@@ -91,7 +91,7 @@ def run_job(params: Params, opts: RunOptions) -> RunResult:
     rundir.write_params(out, params, {
         "arch": opts.arch, "arch_used": arch.name, "threads_used": arch.threads or 0,
         "frame_every": every, "movie": opts.movie,
-        "checkpoint_every": opts.checkpoint_every})
+        "checkpoint_every": opts.checkpoint_every, "observe_every": sim.observe_every})
     return _drive(sim, out, opts, arch, every, t0, resume_at=None)
 
 
@@ -141,7 +141,8 @@ def resume_job(out: Path, opts: RunOptions, shakes: int | None = None,
     rundir.write_params(out, params, {
         "arch": opts.arch, "arch_used": arch.name, "threads_used": arch.threads or 0,
         "frame_every": every, "movie": opts.movie,
-        "checkpoint_every": opts.checkpoint_every, "resumed_from": ck.k})
+        "checkpoint_every": opts.checkpoint_every, "observe_every": sim.observe_every,
+        "resumed_from": ck.k})
     return _drive(sim, out, opts, arch, every, t0, resume_at=ck.k)
 
 

@@ -29,6 +29,13 @@ class ShakeRecord:
     sweeps: int  # avalanche sweeps until the cutoff was met
     rmax_max: float  # largest hop range met (lattice units)
     wall_s: float  # wall-clock seconds for this shake
+    # Coarsening observables (tiheap.analysis.coarsening, docs/coarsening.md),
+    # computed on the host after the shakes k with k % observe_every == 0;
+    # NOT_OBSERVED (-1) in the shakes between (and in rows of older runs).
+    heaps: int = -1  # heaps: 4-connected components (torus) of >= 2 sites above the mean
+    mean_heap_mass: float = -1.0  # heap mass / heaps (grains); 0.0 with no heap
+    gas_fraction: float = -1.0  # mass outside heaps / total mass
+    q1: float = -1.0  # first moment of the radial S(q) over 0 < q <= pi (R = 2 pi / q1)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -37,6 +44,19 @@ class ShakeRecord:
 #: Column order of series.csv. Wall time is not among them (it goes to
 #: timing.csv) so that series.csv is bit-identical between runs that must agree.
 SERIES_COLUMNS = tuple(c for c in ShakeRecord.__dataclass_fields__ if c != "wall_s")
+#: The coarsening columns, and what they hold in the shakes where they were
+#: not computed (a number, so series.csv and JSON stay strict, the integer
+#: column stays an integer; every real value is >= 0).
+OBSERVABLE_COLUMNS = ("heaps", "mean_heap_mass", "gas_fraction", "q1")
+NOT_OBSERVED = -1
+
+
+def default_observe_every(L: int) -> int:
+    """Shakes between coarsening observables by default: 1 (every shake)
+    where they cost at most 5% of a shake (scripts/observable_cost.py)."""
+    return 1
+
+
 #: Series columns that hold integers (written as such in series.csv); the others are floats.
 INT_COLUMNS = frozenset(c for c, f in ShakeRecord.__dataclass_fields__.items()
                         if f.type in ("int", int))
@@ -50,7 +70,8 @@ def parse_value(column: str, text: str | int | float) -> int | float:
 def record_from_row(row: dict[str, str | int | float], wall_s: float = 0.0) -> ShakeRecord:
     """A ShakeRecord from a series.csv row, as text or as `read_series` types it
     (for resuming a run)."""
-    vals = {c: parse_value(c, row[c]) for c in SERIES_COLUMNS}
+    # Rows of runs from before a column existed lack it: it keeps its default.
+    vals = {c: parse_value(c, row[c]) for c in SERIES_COLUMNS if c in row}
     return ShakeRecord(**vals, wall_s=wall_s)
 
 

@@ -18,7 +18,7 @@ from . import backend
 from .callbacks import Callback
 from .errors import SimulationGuardError
 from .params import N_SITE_MAX, QUANTA_PER_GRAIN, Params
-from .records import SERIES_COLUMNS, ShakeRecord
+from .records import SERIES_COLUMNS, ShakeRecord, default_observe_every
 
 #: Re-exported: the record schema and the callback protocol live in
 #: tiheap.records and tiheap.callbacks (no Taichi); these names stay importable
@@ -172,11 +172,14 @@ def mass_quanta(state) -> np.ndarray:
 
 
 def observe_replicas(state, k: int, mass0: np.ndarray | None, steps: np.ndarray | None,
-                     wall: float) -> list[ShakeRecord]:
+                     wall: float, observables: bool = False) -> list[ShakeRecord]:
     """The record of shake k of every replica, after checking its guards.
 
     `mass0` is each replica's initial mass in quanta (None at k = 0). A guard
-    that trips raises SimulationGuardError naming the (first) replica."""
+    that trips raises SimulationGuardError naming the (first) replica. With
+    `observables`, the coarsening columns are computed on the host from each
+    replica's density quanta (tiheap.analysis.coarsening.shake_observables);
+    otherwise they keep their NOT_OBSERVED default."""
 
     s = state
     mass_q = mass_quanta(s)
@@ -211,6 +214,12 @@ def observe_replicas(state, k: int, mass0: np.ndarray | None, steps: np.ndarray 
         hops = s.row_hops.to_numpy().astype(np.int64).sum(axis=1)
         sweeps = s.sweeps.to_numpy()
         rmax_max = s.rmax_max.to_numpy()
+    obs = [{}] * s.R
+    if observables:
+        from .analysis.coarsening import shake_observables
+
+        nq = s.nq.to_numpy()
+        obs = [shake_observables(nq[r]) for r in range(s.R)]
     records = []
     for r in range(s.R):
         mass = int(mass_q[r]) / QUANTA_PER_GRAIN
@@ -225,8 +234,17 @@ def observe_replicas(state, k: int, mass0: np.ndarray | None, steps: np.ndarray 
             sweeps=0 if first else int(sweeps[r]),
             rmax_max=0.0 if first else float(rmax_max[r]),
             wall_s=wall,
+            **obs[r],
         ))
     return records
+
+
+def _observe_every(every: int | None, L: int) -> int:
+    if every is None:
+        return default_observe_every(L)
+    if isinstance(every, bool) or not isinstance(every, int) or every < 0:
+        raise ValueError(f"observe_every must be an integer >= 0, got {every!r}")
+    return every
 
 
 class PooledLattices:
@@ -248,6 +266,10 @@ class PooledLattices:
         #: with `profile = True` the device is synchronised at phase boundaries.
         self.phase_seconds: dict[str, float] = {}
         self.profile = False
+
+    def observes(self, k: int) -> bool:
+        """Whether shake k's record carries the coarsening observables."""
+        return self.observe_every > 0 and k % self.observe_every == 0
 
     def close(self) -> None:
         """Release the lattice fields for reuse by a later run of the same shape."""
@@ -307,11 +329,15 @@ class Simulation(PooledLattices):
     """A run: parameters, lattice state, shake counter and attached callbacks.
 
     `Simulation(params)` starts Taichi on the CPU if nothing started it yet;
-    call `tiheap.backend.init` first to choose another arch.
+    call `tiheap.backend.init` first to choose another arch. The coarsening
+    columns of the records are computed after the shakes k with
+    k % observe_every == 0 (default `records.default_observe_every(L)`; 0: never).
     """
 
-    def __init__(self, params: Params, callbacks: Iterable[Callback] = ()) -> None:
+    def __init__(self, params: Params, callbacks: Iterable[Callback] = (),
+                 observe_every: int | None = None) -> None:
         self.params = params
+        self.observe_every = _observe_every(observe_every, params.L)
         self._take_state([params])
         self.callbacks: list[Callback] = list(callbacks)
         self.k = 0
@@ -320,7 +346,8 @@ class Simulation(PooledLattices):
         self._init_layer()
         self.mass0 = int(mass_quanta(self.state)[0])
         self._good_k = 0
-        self.records.append(observe_replicas(self.state, 0, None, None, 0.0)[0])
+        self.records.append(observe_replicas(self.state, 0, None, None, 0.0,
+                                             self.observes(0))[0])
 
     # ---- public API ---------------------------------------------------
     def add_callback(self, cb: Callback) -> None:
@@ -379,7 +406,7 @@ class Simulation(PooledLattices):
         t_aval = time.perf_counter()
         self.k = k
         rec = observe_replicas(self.state, k, np.array([self.mass0]), steps,
-                               wall=time.perf_counter() - t0)[0]
+                               wall=time.perf_counter() - t0, observables=self.observes(k))[0]
         self._lap("observe", t_aval)
         self.records.append(rec)
         return rec

@@ -51,6 +51,13 @@ class SeriesWriter(Callback):
     def start(self, sim: Simulation) -> None:
         if self._series is not None:
             return
+        # A resumed run keeps the columns its series.csv was started with (a
+        # run from before the coarsening columns goes on without them).
+        self._columns = SERIES_COLUMNS
+        if self.resume_at is not None and self.path.exists():
+            with self.path.open() as f:
+                head = f.readline().strip()
+            self._columns = tuple(head.split(",")) if head else SERIES_COLUMNS
         self._series = self._open(self.path, SERIES_COLUMNS)
         if self.timing_path is not None:
             self._timing = self._open(self.timing_path, ("k", "wall_s"))
@@ -74,7 +81,7 @@ class SeriesWriter(Callback):
         if self.resume_at is not None and record.k <= self.resume_at:
             return  # already on disk
         d = record.as_dict()
-        self._series.writerow([_fmt(d[c]) for c in SERIES_COLUMNS])
+        self._series.writerow([_fmt(d[c]) for c in self._columns])
         if self._timing is not None:
             self._timing.writerow([record.k, f"{record.wall_s:.6f}"])
         for f in self._files:

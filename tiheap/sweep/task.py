@@ -21,7 +21,7 @@ import numpy as np
 from .. import backend, provenance
 from ..callbacks import Callback
 from ..params import Params
-from ..records import SERIES_COLUMNS
+from ..records import SERIES_COLUMNS, default_observe_every
 from ..schedules import AtShakes, Schedule
 from . import store
 
@@ -161,6 +161,8 @@ def _write(store_path: str, run_id: str, params: Any, coords: dict[str, Any] | N
         "arch": running.name,
         "threads": running.threads or 0,
         "batch": batch,  # replicas simulated together with this run (1: alone)
+        # Coarsening columns every this many shakes (the runs above use the default).
+        "observe_every": default_observe_every(L),
         "wall_s": wall,
         "shake_wall_s": float(sum(r.wall_s for r in records[1:])),
     }

@@ -1,0 +1,83 @@
+"""Cost of the coarsening observables (heaps, mean_heap_mass, gas_fraction, q1)
+against a shake at the same L, in one run.
+
+    python scripts/observable_cost.py [--L 128 512 4096] [--shakes 3] [--gamma 10]
+                                      [--threads 2] [--json FILE]
+
+For each L: one Simulation (seed 0, the per-shake observables switched off,
+observe_every = 0) shakes once untimed (that compiles the kernels for this L),
+then `--shakes` times; after each timed shake the observables are computed on
+the host the way the shake loop does it (the density quanta copied from the
+device with to_numpy, then `tiheap.analysis.coarsening.shake_observables`).
+Prints the median seconds of a shake and of the observables and the ratio of
+the medians, the ratio of the fastest of each (the least disturbed by other
+load on a shared machine) and the range of the per-shake ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import os
+import statistics
+import time
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--L", type=int, nargs="+", default=[128, 512, 4096])
+    ap.add_argument("--shakes", type=int, default=3)
+    ap.add_argument("--gamma", type=float, default=10.0)
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--arch", default="cpu")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+    from tiheap import backend
+
+    arch = backend.init(args.arch, args.threads)
+    from tiheap.analysis.coarsening import shake_observables
+    from tiheap.params import Params
+    from tiheap.simulation import Simulation
+
+    off = ({"observe_every": 0}
+           if "observe_every" in inspect.signature(Simulation).parameters else {})
+    print(f"arch {arch.describe()}; gamma = {args.gamma:g}, seed 0, "
+          f"{args.shakes} timed shakes per L after one untimed")
+    print(f"{'L':>6} {'shake s':>10} {'observables s':>14} {'ratio':>8} {'of mins':>8} "
+          f"{'per-shake range':>16}")
+    rows = []
+    for L in args.L:
+        with Simulation(Params(L=L, gamma=args.gamma, shakes=args.shakes + 1), **off) as sim:
+            sim.shake()
+            shake_observables(sim.quanta())  # untimed too: builds the shell table of this L
+            shake_s, obs_s = [], []
+            for _ in range(args.shakes):
+                t = time.perf_counter()
+                sim.shake()
+                shake_s.append(time.perf_counter() - t)
+                t = time.perf_counter()
+                shake_observables(sim.quanta())
+                obs_s.append(time.perf_counter() - t)
+        ratios = [o / s for o, s in zip(obs_s, shake_s, strict=True)]
+        row = {"L": L, "shake_s": statistics.median(shake_s),
+               "observables_s": statistics.median(obs_s),
+               "ratio": statistics.median(obs_s) / statistics.median(shake_s),
+               "ratio_of_mins": min(obs_s) / min(shake_s),
+               "ratio_min": min(ratios), "ratio_max": max(ratios),
+               "shake_s_all": shake_s, "observables_s_all": obs_s}
+        rows.append(row)
+        print(f"{L:>6} {row['shake_s']:>10.4g} {row['observables_s']:>14.4g} "
+              f"{row['ratio']:>8.2%} {row['ratio_of_mins']:>8.2%} "
+              f"{row['ratio_min']:>7.2%}-{row['ratio_max']:<7.2%}",
+              flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"arch": arch.describe(), "gamma": args.gamma, "shakes": args.shakes,
+                       "rows": rows}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,109 @@
+"""The coarsening columns of the shake record (heaps, mean_heap_mass, gas_fraction, q1):
+computed where the record is made, every observe_every shakes, without changing a bit
+of any other column."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from tiheap.analysis.coarsening import shake_observables
+from tiheap.batch import Batch
+from tiheap.job import RunOptions, run_job
+from tiheap.output.writers import SeriesWriter
+from tiheap.records import (
+    NOT_OBSERVED,
+    OBSERVABLE_COLUMNS,
+    SERIES_COLUMNS,
+    ShakeRecord,
+    read_series,
+    record_from_row,
+)
+from tiheap.simulation import Simulation
+from tiheap.sweep.dataset import open_run_dir
+
+OLD_COLUMNS = [c for c in SERIES_COLUMNS if c not in OBSERVABLE_COLUMNS]
+
+
+def test_schema():
+    assert SERIES_COLUMNS[-4:] == OBSERVABLE_COLUMNS  # appended: old columns keep their place
+    assert OLD_COLUMNS[:2] == ["k", "V"] and "wall_s" not in SERIES_COLUMNS
+    r = ShakeRecord(k=0, V=1.0, l=1.0, mass=1.0, mass_drift=0, n_max=1.0, flight_time=0.0,
+                    flight_steps=0, bounces=0, hops=0, sweeps=0, rmax_max=0.0, wall_s=0.0)
+    assert [getattr(r, c) for c in OBSERVABLE_COLUMNS] == [NOT_OBSERVED] * 4
+    assert isinstance(r.heaps, int) and isinstance(r.q1, float)
+    # A row of a run from before the columns existed still makes a record.
+    old = {c: str(getattr(r, c)) for c in OLD_COLUMNS}
+    assert record_from_row(old) == r
+
+
+def test_observables_change_no_other_column_by_a_bit(params):
+    p = params(L=16, gamma=10.0, shakes=6, seed=3)
+    with Simulation(p, observe_every=0) as off:
+        rec_off = off.run()
+        n_off = off.quanta()
+    with Simulation(p, observe_every=1) as on:
+        rec_on = on.run()
+        n_on = on.quanta()
+    assert np.array_equal(n_off, n_on)
+    for a, b in zip(rec_off, rec_on, strict=True):
+        for c in OLD_COLUMNS:
+            va, vb = getattr(a, c), getattr(b, c)
+            assert type(va) is type(vb) and (va == vb or (math.isnan(va) and math.isnan(vb))), c
+        assert [getattr(a, c) for c in OBSERVABLE_COLUMNS] == [NOT_OBSERVED] * 4
+        assert b.heaps >= 0 and b.q1 > 0 and 0 <= b.gas_fraction <= 1
+    # The values are those of the analysis on the final density.
+    last = shake_observables(n_on)
+    assert {c: getattr(rec_on[-1], c) for c in OBSERVABLE_COLUMNS} == last
+
+
+def test_every_F_shakes_in_a_batch_as_alone(params):
+    ps = [params(L=16, gamma=g, shakes=5, seed=s) for g, s in ((8.0, 0), (12.0, 1))]
+    with Batch(ps, observe_every=2) as b:
+        recs = b.run()
+    for r, p in enumerate(ps):
+        with Simulation(p, observe_every=1) as sim:
+            alone = sim.run()
+        for k, (x, y) in enumerate(zip(recs[r], alone, strict=True)):
+            assert [getattr(x, c) for c in OLD_COLUMNS] == [getattr(y, c) for c in OLD_COLUMNS]
+            got = [getattr(x, c) for c in OBSERVABLE_COLUMNS]
+            want = [getattr(y, c) for c in OBSERVABLE_COLUMNS] if k % 2 == 0 else [-1] * 4
+            assert got == want, k
+    with pytest.raises(ValueError):
+        Simulation(ps[0], observe_every=-1)
+
+
+def test_run_dir_series_and_params(tmp_path, params):
+    out = tmp_path / "run"
+    run_job(params(L=16, gamma=10.0, shakes=3),
+            RunOptions(out=out, movie="none", quiet=True, progress=False))
+    header, rows = read_series(out / "series.csv")
+    assert tuple(header) == SERIES_COLUMNS
+    assert all(isinstance(r["heaps"], int) and r["heaps"] >= 0 for r in rows)
+    text = (out / "series.csv").read_text()
+    assert "nan" not in text.lower() and "inf" not in text.lower()
+    assert "observe_every = 1" in (out / "params.toml").read_text()
+    ds = open_run_dir(out)
+    assert ds["heaps"].dtype == np.int64 and ds.attrs["observe_every"] == 1
+    assert (ds["q1"].values > 0).all()
+
+
+def test_resume_keeps_an_old_header(tmp_path):
+    path = tmp_path / "series.csv"
+    base = dict(V=1.0, l=1.0, mass=1.0, mass_drift=0, n_max=1.0, flight_time=0.0,
+                flight_steps=0, bounces=0, hops=0, sweeps=0, rmax_max=0.0, wall_s=0.0)
+    with path.open("w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(OLD_COLUMNS)
+        for k in range(4):
+            w.writerow([k] + [base[c] for c in OLD_COLUMNS[1:]])
+    writer = SeriesWriter(path, resume_at=2)
+    writer.start(None)
+    writer(None, ShakeRecord(k=3, **base, heaps=5, mean_heap_mass=2.0, gas_fraction=0.5,
+                             q1=0.3))
+    writer.finish(None)
+    header, rows = read_series(path)
+    assert header == OLD_COLUMNS and [r["k"] for r in rows] == [0, 1, 2, 3]
