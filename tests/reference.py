@@ -20,22 +20,23 @@ obvious left-to-right reading is used and marked "order:" below.
 Scalar parameters reach the kernels as float32 kernel arguments converted
 from the float64 ``Params`` values (round to nearest); derived numbers
 (beta, tan(theta_c), the squared stop slope, eta * avalanche_dt) are formed
-in float64 first, as tiheap/simulation.py passes them. ``KernelArgs`` holds
-them.
+in float64 first, as tiheap/simulation.py passes them. ``KernelArgs``
+(tiheap.kernels.args, the one the simulation passes) holds them.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from tiheap.kernels.args import KernelArgs
+from tiheap.params import QUANTA_PER_GRAIN
+
 F = np.float32
 MASK32 = 0xFFFFFFFF
-QUANTA_PER_GRAIN = 1 << 16
 Q = QUANTA_PER_GRAIN
-INV_Q = F(1.0 / 65536.0)  # exact power of two
+INV_Q = F(1.0 / QUANTA_PER_GRAIN)  # exact power of two
 STREAM_INIT = 1
 STREAM_HOP = 2
 GOLDEN = 0x9E3779B9
@@ -74,36 +75,6 @@ def u01(h: int) -> np.float32:
 # ---- parameters as the kernels see them -------------------------------------
 
 
-@dataclass(frozen=True)
-class KernelArgs:
-    L: int
-    seed: int
-    nbar: np.float32
-    delta: np.float32
-    gamma: np.float32
-    xi: np.float32
-    n0sq: np.float32
-    n1sq: np.float32
-    nu: np.float32
-    dt: np.float32
-    sc: np.float32  # tan(theta_c)
-    stop2: np.float32  # (tan(theta_c) (1 + cutoff))^2
-    beta: np.float32
-    edt: np.float32  # eta * avalanche_dt
-    max_sweeps: int
-    max_steps: int
-
-    @classmethod
-    def of(cls, p) -> KernelArgs:
-        return cls(
-            L=p.L, seed=p.seed, nbar=F(p.nbar), delta=F(p.delta), gamma=F(p.gamma),
-            xi=F(p.xi), n0sq=F(p.n0sq), n1sq=F(p.n1sq), nu=F(p.nu), dt=F(p.dt),
-            sc=F(p.slope_c), stop2=F(p.slope_stop**2), beta=F(p.beta),
-            edt=F(p.eta * p.avalanche_dt), max_sweeps=p.max_sweeps,
-            max_steps=math.ceil(p.max_flight_time / p.dt),
-        )
-
-
 def _args(p) -> KernelArgs:
     return p if isinstance(p, KernelArgs) else KernelArgs.of(p)
 
@@ -122,7 +93,7 @@ def n_of(q) -> np.float32:
 
 
 def init_layer(p) -> np.ndarray:
-    """Initial quanta: n = nbar (1 + delta (2 x - 1)), floor(n 65536 + 0.5)."""
+    """Initial quanta: n = nbar (1 + delta (2 x - 1)), floor(n Q + 0.5)."""
     a = _args(p)
     L = a.L
     k = key(a.seed, STREAM_INIT)
@@ -131,7 +102,7 @@ def init_layer(p) -> np.ndarray:
         for j in range(L):
             x = u01(combine(k, i * L + j))
             n = a.nbar * (F(1.0) + a.delta * (F(2.0) * x - F(1.0)))
-            nq[i, j] = int(np.floor(n * F(65536.0) + F(0.5)))
+            nq[i, j] = int(np.floor(n * F(Q) + F(0.5)))
     return nq
 
 

@@ -15,6 +15,7 @@ from conftest import THREADS, laplacian_of, put, record_dicts, run_worker, scatt
 
 from tiheap import simulation
 from tiheap.kernels import avalanche
+from tiheap.kernels.args import KernelArgs
 from tiheap.params import QUANTA_PER_GRAIN as Q
 from tiheap.simulation import Simulation
 
@@ -148,7 +149,7 @@ def test_avalanche_relaxes_steep_pile(make, pooled_state):
     # most halfway down to tan(theta_c), and relaxation ends with the first
     # state below the stop slope.
     assert max_slope(final) >= 0.95 * p.slope_c
-    assert avalanche.count_steep(s, p.slope_stop**2) == 0
+    assert avalanche.count_steep(s, KernelArgs.of(p).stop2) == 0
 
 
 def _smooth_layer(L: int, slope: float, seed: int) -> np.ndarray:

@@ -22,6 +22,7 @@ from conftest import SCHEDULES, laplacian_of, put, scatter_all, set_replica, sma
 
 from tiheap import simulation
 from tiheap.kernels import avalanche, flight, observe, rng
+from tiheap.kernels.args import KernelArgs
 from tiheap.simulation import Simulation
 
 
@@ -210,13 +211,13 @@ def test_face_flux_bitwise():
     """The flux formula on random faces, with |dq| up to 2^28 quanta so that
     truncation resolves the last bits of c."""
     p = small_params(8)
-    a = ref.KernelArgs.of(p)
+    a = KernelArgs.of(p)
     gen = np.random.default_rng(9)
     n = 20000
     dq = (gen.choice([-1, 1], n) * np.exp(gen.uniform(0, np.log(2.0**28), n))).astype(np.int64)
     s2 = (a.sc * a.sc * np.exp(gen.uniform(-0.2, 6.0, n))).astype(np.float32)
     q = np.zeros(n, np.int32)
-    _face_kernel(dq.astype(np.int32), s2, q, p.slope_c, p.beta, p.eta * p.avalanche_dt)
+    _face_kernel(dq.astype(np.int32), s2, q, a.sc, a.beta, a.edt)
     want = ref.face_quanta(dq, s2, a)
     np.testing.assert_array_equal(q, want)
     assert np.all(np.abs(want) <= np.abs(dq) // 4)  # c <= 1/4
@@ -299,7 +300,7 @@ def test_flight_trajectory_bitwise(kw, schedule, pooled_state):
 
 def _sweep_pair(s, p, done: int) -> None:
     """One avalanche sweep pair of the state's schedule (`done` sweeps so far)."""
-    args = (p.slope_c, p.slope_stop**2, p.beta, p.eta * p.avalanche_dt)
+    args = KernelArgs.of(p).avalanche
     if s.schedule == "replicas":
         avalanche.sweeps_replicas(s, 1, *args)
     elif s.schedule == "rows":

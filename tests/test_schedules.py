@@ -94,3 +94,22 @@ def test_schema_callbacks_and_schedules_import_without_taichi():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_kernel_args_are_the_float32_the_kernels_see():
+    """One place derives the kernels' scalars from Params (tiheap.kernels.args,
+    no Taichi); each is the float32 of the float64 number."""
+    import math
+
+    import numpy as np
+
+    from tiheap.kernels.args import KernelArgs
+    from tiheap.params import Params
+
+    p = Params(L=16, gamma=7.5, cutoff=0.05, dt=0.03)
+    a = KernelArgs.of(p)
+    assert a.stop2 == np.float32(p.slope_stop**2) and a.edt == np.float32(p.eta * p.avalanche_dt)
+    assert a.avalanche == (a.sc, a.stop2, a.beta, a.edt)
+    assert a.step == (a.dt, a.nu, a.xi, a.n0sq, a.n1sq) and a.launch == (a.xi, a.n0sq, a.n1sq)
+    assert all(type(v) is np.float32 for v in a.avalanche + a.step)
+    assert a.max_steps == math.ceil(p.max_flight_time / p.dt) and a.max_sweeps == p.max_sweeps

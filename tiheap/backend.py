@@ -21,6 +21,8 @@ from .errors import BackendError
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
 
+#: The arch names a user may ask for (the CLI's choices; configs and sweep files):
+#: gpu means cuda, else vulkan, else the CPU with a warning.
 ARCHES = ("cpu", "cuda", "vulkan", "metal", "gpu")
 
 

@@ -10,6 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from .backend import ARCHES
 from .errors import UserError
 from .params import DOCS, Params, default_dt, load_config, xi_from_grain_diameter
 
@@ -51,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Run one simulation and write series.csv, frames, a "
                          "movie, final.npz and params.toml into a fresh output directory.")
     g = run.add_argument_group("machine")
-    g.add_argument("--arch", default=None, choices=["cpu", "cuda", "vulkan", "metal", "gpu"],
+    g.add_argument("--arch", default=None, choices=ARCHES,
                    help="Taichi backend (default: cpu); gpu tries cuda then vulkan, then "
                    "falls back to cpu")
     g.add_argument("--threads", type=_number(int), default=None,
@@ -91,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="run to this many shakes in all (default: the run's own)")
     res.add_argument("--checkpoint", type=Path, default=None,
                      help="resume from this checkpoint file instead of the current one")
-    res.add_argument("--arch", default=None, choices=["cpu", "cuda", "vulkan", "metal", "gpu"],
+    res.add_argument("--arch", default=None, choices=ARCHES,
                      help="Taichi backend (default: the one the run used)")
     res.add_argument("--threads", type=_number(int), default=None, help="CPU threads")
     res.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
@@ -106,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lattice sides")
     b.add_argument("--shakes", type=_number(int), default=5, help="shakes K per repeat")
     b.add_argument("--repeats", type=_number(int), default=3, help="repeats (median)")
-    b.add_argument("--arch", default="cpu", choices=["cpu", "cuda", "vulkan", "metal", "gpu"])
+    b.add_argument("--arch", default="cpu", choices=ARCHES)
     b.add_argument("--threads", type=_number(int), default=None, help="CPU threads")
     b.add_argument("--reference-L", type=_number(int), default=32,
                    help="L of the comparison with the NumPy reference (0: skip)")

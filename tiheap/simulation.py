@@ -7,7 +7,6 @@ called on its own schedule, so the loop itself never grows special cases
 
 from __future__ import annotations
 
-import math
 import time
 import weakref
 from collections.abc import Iterable, Sequence
@@ -17,6 +16,7 @@ import numpy as np
 from . import backend
 from .callbacks import Callback
 from .errors import SimulationGuardError
+from .kernels.args import KernelArgs
 from .params import N_SITE_MAX, QUANTA_PER_GRAIN, Params
 from .records import SERIES_COLUMNS, ShakeRecord, default_observe_every
 
@@ -58,7 +58,7 @@ def relax(state, params: Params, pairs_per_check: int | None = None,
     per_check = pairs_per_check or min(SWEEP_PAIRS_PER_CHECK[schedule],
                                        -(-p.max_sweeps // 2))
     per_launch = 1 if on_pair is not None or schedule == "sites" else per_check
-    args = (p.slope_c, p.slope_stop**2, p.beta, p.eta * p.avalanche_dt)
+    args = KernelArgs.of(p).avalanche
     avalanche.reset(state)
     sweeps = 0
     while True:
@@ -118,11 +118,12 @@ def advance(state, p: Params, k: int, lap=None) -> np.ndarray:
 
     lap = lap or (lambda phase, since: time.perf_counter())
     t0 = time.perf_counter()
+    a = KernelArgs.of(p)
     observe.save_previous(state)
-    flight.launch(state, k, p.xi, p.n0sq, p.n1sq)
+    flight.launch(state, k, *a.launch)
     t_launch = lap("launch", t0)
     step = 0
-    max_steps = math.ceil(p.max_flight_time / p.dt)
+    max_steps = a.max_steps
     schedule = kernel_schedule(state)
     if schedule in ("rows", "sites"):
         per_launch = STEPS_PER_LAUNCH[schedule]  # unrolled: one compiled size
@@ -137,7 +138,7 @@ def advance(state, p: Params, k: int, lap=None) -> np.ndarray:
                 f"shake {k}: {_which(state, flying)}flight still going after "
                 f"t = {step * p.dt:g} U0/g (max_flight_time); nu or gamma may be too large",
                 replica=_first(flying))
-        kernel(state, per_launch // 2, step, p.dt, p.nu, p.xi, p.n0sq, p.n1sq)
+        kernel(state, per_launch // 2, step, *a.step)
         step += per_launch
     flight.land_hops(state)
     steps_taken = state.steps_needed.to_numpy().astype(np.int64)
