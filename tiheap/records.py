@@ -76,9 +76,9 @@ def record_from_row(row: dict[str, str | int | float], wall_s: float = 0.0) -> S
 
 
 def read_series(path: str | Path) -> tuple[list[str], list[dict[str, int | float]]]:
-    """(header, rows) of a series.csv, each row a dict of typed values.
+    """(header, rows) of a series.csv (or timing.csv), each row a dict of typed values.
 
-    The one parser of series.csv. Rows cut short (an interrupted run's last
+    The one parser of a run's CSV files. Rows cut short (an interrupted run's last
     line) and blank lines are left out; a column this tiheap does not know
     is read as a float. An empty file gives ([], []).
     """

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..callbacks import Callback
 from ..errors import SimulationGuardError
-from ..records import SERIES_COLUMNS, ShakeRecord
+from ..records import SERIES_COLUMNS, ShakeRecord, read_series
 from ..schedules import AtEnd, Every, Schedule
 from .files import atomic_write, npy_bytes
 from .frames import render_frame, write_png
@@ -55,15 +55,15 @@ class SeriesWriter(Callback):
         # run from before the coarsening columns goes on without them).
         self._columns = SERIES_COLUMNS
         if self.resume_at is not None and self.path.exists():
-            with self.path.open() as f:
-                head = f.readline().strip()
-            self._columns = tuple(head.split(",")) if head else SERIES_COLUMNS
+            self._columns = tuple(read_series(self.path)[0]) or SERIES_COLUMNS
         self._series = self._open(self.path, SERIES_COLUMNS)
         if self.timing_path is not None:
             self._timing = self._open(self.timing_path, ("k", "wall_s"))
 
     def _open(self, path: Path, header) -> csv.writer:
         if self.resume_at is not None and path.exists():
+            # Cut the text, not a parse of it: the rows kept stay byte for byte
+            # (series.csv and timing.csv both start with k).
             lines = path.read_text().splitlines(keepends=True)
             keep = [lines[0]] + [ln for ln in lines[1:]
                                  if ln.strip() and int(ln.split(",", 1)[0]) <= self.resume_at]

@@ -12,7 +12,6 @@ tiheap.simulation (analysis machines need not have Taichi working).
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import json
 import math
@@ -105,9 +104,7 @@ def _read_timing(path: Path, k: np.ndarray) -> np.ndarray | None:
     """wall_s per shake from timing.csv (k, wall_s), NaN where a row is missing."""
     if not path.is_file():
         return None
-    with path.open(newline="") as f:
-        rows = [r for r in csv.reader(f)][1:]
-    wall = dict((int(r[0]), float(r[1])) for r in rows if len(r) == 2 and all(r))
+    wall = {r["k"]: r["wall_s"] for r in read_series(path)[1] if "k" in r and "wall_s" in r}
     return np.array([wall.get(int(kk), math.nan) for kk in k])
 
 
