@@ -11,7 +11,7 @@ default the mean thickness M / L^2 (total mass over sites). Heap sites are
 grouped into 4-connected components *on the torus*: `scipy.ndimage.label`
 labels the L x L array as a plane, then the labels that touch across the
 periodic edges (row 0 with row L-1, column 0 with column L-1) are merged
-(connected components of the label graph, `scipy.sparse.csgraph`). A
+(a small union-find over the at most 2L edge pairs). A
 *heap* is a component of at least ``min_sites`` sites (default 2); smaller
 components, and every site at or below the threshold, are *gas*.
 ``min_sites = 2`` is what makes a checkerboard no heap: with the mean as
@@ -25,14 +25,17 @@ mean_heap_mass = (sum of heap masses) / N, 0.0 when N = 0;
 gas_fraction = gas mass / total mass.
 
 Exactness. Given integer input (the simulation's density quanta, 2^16 per
-grain), heap masses, gas mass and total mass are three *independent* integer
-sums (per-label `np.bincount`, exact because every partial sum is an integer
-below 2^53, which is checked; `np.sum` over the gas sites; `np.sum` over all
-sites), so heap mass + gas mass == total mass holds exactly, and the tests
-check that identity rather than assume it. With float input the same three
-sums are taken in float64 and agree to the rounding of summation:
-|heap + gas - total| <= 2 N eps sum|n| (N sites, eps = 2^-53), the textbook
-bound for recursive summation; in practice the error is far smaller.
+grain), the mass of every component (and of the sites at or below the
+threshold) is a per-label `np.bincount`, exact because every partial sum is an
+integer below 2^53 (checked); the heap mass is the sum over the heaps' entries,
+the gas mass over the other, disjoint entries, and the total mass an
+independent `np.sum` over all sites in int64. heap mass + gas mass == total
+mass therefore holds exactly only if every site is counted in exactly one
+component and no sum rounded; the tests check that identity rather than
+assume it (the gas mass is never computed as total - heap). With float
+input the same sums are taken in float64 and agree to the rounding of
+summation: |heap + gas - total| <= 2 N eps sum|n| (N sites, eps = 2^-53),
+the textbook bound for recursive summation; in practice far smaller.
 
 Structure factor (`radial_structure_factor`)
 --------------------------------------------
@@ -102,8 +105,6 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import fft as sfft
 from scipy import ndimage
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from ..params import QUANTA_PER_GRAIN
 from .fits import LinearFit, linear_fit
@@ -120,6 +121,7 @@ __all__ = [
     "label_torus",
     "length_growth",
     "radial_structure_factor",
+    "ensemble_coarsening",
     "scaling_collapse",
     "shake_observables",
     "snapshot_observables",
@@ -135,34 +137,56 @@ _EXACT_LIMIT = 2**53  # integer sums in float64 are exact below this
 # ---- heap census ------------------------------------------------------------
 
 
+def _torus_components(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """(plane labels, lut, count): `scipy.ndimage.label` of the mask as a plane
+    and the table lut[plane label] -> torus component 1..count (lut[0] = 0),
+    components numbered in the order of their first site (row-major)."""
+    mask = np.asarray(mask, dtype=bool)
+    if mask.ndim != 2:
+        raise ValueError(f"mask must be 2-D, got shape {mask.shape}")
+    labels, nlab = ndimage.label(mask)  # default structure: 4-connected
+    ident = np.arange(nlab + 1)
+    if nlab == 0:
+        return labels, ident, 0
+    # Pairs of labels that touch across the periodic edges (at most 2L of
+    # them), merged by a small union-find whose roots are the smallest labels.
+    a = np.concatenate([labels[0, :], labels[:, 0]])
+    b = np.concatenate([labels[-1, :], labels[:, -1]])
+    both = (a > 0) & (b > 0) & (a != b)
+    if not both.any():
+        return labels, ident, nlab
+    pairs = np.unique(np.stack([a[both], b[both]], axis=1), axis=0).tolist()
+    parent: dict[int, int] = {}
+
+    def root(x: int) -> int:
+        while parent.get(x, x) != x:
+            parent[x] = parent.get(parent[x], parent[x])  # path halving
+            x = parent[x]
+        return x
+
+    for x, y in pairs:
+        rx, ry = root(x), root(y)
+        if rx != ry:
+            parent[max(rx, ry)] = min(rx, ry)
+    roots = ident.copy()
+    for x in parent:
+        roots[x] = root(x)
+    is_root = roots == ident
+    is_root[0] = False
+    rank = np.cumsum(is_root)  # root label -> 1..count, in label order; rank[0] = 0
+    return labels, rank[roots], int(rank[-1])
+
+
 def label_torus(mask: np.ndarray) -> tuple[np.ndarray, int]:
     """4-connected components of a boolean (L, M) mask on the torus.
 
     Returns (labels, count): labels 1..count on the mask's sites (0 elsewhere),
     numbered in the order of their first site in row-major order.
     """
-    mask = np.asarray(mask, dtype=bool)
-    if mask.ndim != 2:
-        raise ValueError(f"mask must be 2-D, got shape {mask.shape}")
-    labels, nlab = ndimage.label(mask)  # default structure: 4-connected
-    if nlab == 0:
-        return labels, 0
-    # Pairs of labels that touch across the periodic edges.
-    a = np.concatenate([labels[0, :], labels[:, 0]])
-    b = np.concatenate([labels[-1, :], labels[:, -1]])
-    both = (a > 0) & (b > 0) & (a != b)
-    if not both.any():
-        return labels, nlab
-    a, b = a[both] - 1, b[both] - 1
-    graph = coo_matrix((np.ones(a.size, dtype=np.int8), (a, b)), shape=(nlab, nlab))
-    ncomp, comp = connected_components(graph, directed=False)
-    # Renumber the merged components by their first label (row-major order).
-    first = np.full(ncomp, nlab, dtype=np.int64)
-    np.minimum.at(first, comp, np.arange(nlab))
-    rank = np.empty(ncomp, dtype=np.int64)
-    rank[np.argsort(first)] = np.arange(ncomp)
-    lut = np.concatenate([[0], rank[comp] + 1]).astype(labels.dtype)
-    return lut[labels], int(ncomp)
+    labels, lut, count = _torus_components(mask)
+    if count == lut.size - 1:  # nothing merged: the plane labels are the answer
+        return labels, count
+    return lut.astype(labels.dtype)[labels], count
 
 
 @dataclass(frozen=True)
@@ -217,9 +241,9 @@ def heap_census(n: ArrayLike, threshold: float | None = None, *,
         raise ValueError(f"min_sites must be >= 1, got {min_sites}")
     exact = np.issubdtype(a.dtype, np.integer)
     if exact:
-        a = a.astype(np.int64, copy=False)
         total_q = int(a.sum(dtype=np.int64))
-        if np.abs(a).sum(dtype=np.int64) >= _EXACT_LIMIT:
+        big = (total_q if a.min() >= 0 else int(np.abs(a.astype(np.int64)).sum()))
+        if big >= _EXACT_LIMIT:
             raise ValueError("integer masses too large for exact sums (>= 2^53)")
         total = float(total_q)
     else:
@@ -228,33 +252,40 @@ def heap_census(n: ArrayLike, threshold: float | None = None, *,
     if not total > 0:
         raise ValueError("the layer has no mass")
     thr = total / a.size if threshold is None else float(threshold)
-    labels, nlab = label_torus(a > thr)
-    sites = np.bincount(labels.ravel(), minlength=nlab + 1)[1:]
+    labels, lut, ncomp = _torus_components(a > thr)
+    flat = labels.ravel()
+    if flat.dtype != np.intp:
+        flat = flat.astype(np.intp)  # bincount's index type, converted once
+    # Sites and mass per plane label (label 0: the sites at or below the
+    # threshold), then per torus component through the small lut.
+    plane_sites = np.bincount(flat, minlength=lut.size)
+    plane_mass = np.bincount(flat, weights=a.ravel(), minlength=lut.size)
+    sites = np.bincount(lut, weights=plane_sites, minlength=ncomp + 1).astype(np.int64)
+    mass = np.bincount(lut, weights=plane_mass, minlength=ncomp + 1)
     keep = sites >= min_sites
-    # Relabel: heaps 1..N, everything else (gas sites, small components) 0.
-    lut = np.zeros(nlab + 1, dtype=np.int64)
-    lut[1:][keep] = np.arange(1, int(keep.sum()) + 1)
-    heap_labels = lut[labels]
+    keep[0] = False
     nheaps = int(keep.sum())
-    masses = np.bincount(heap_labels.ravel(), weights=a.ravel(), minlength=nheaps + 1)[1:]
-    gas_sites = heap_labels == 0
+    heap_labels = None
+    if return_labels:
+        hid = np.zeros(ncomp + 1, dtype=np.int64)
+        hid[keep] = np.arange(1, nheaps + 1)
+        heap_labels = hid[lut][labels]
     if exact:
-        heap_q_each = np.rint(masses).astype(np.int64)  # exact integers already
-        heap_q = int(heap_q_each.sum())
-        gas_q = int(a[gas_sites].sum(dtype=np.int64))
+        # Integer sums below 2^53 are exact in float64: these are integers.
+        each = np.rint(mass).astype(np.int64)
+        heap_q = int(each[keep].sum())
+        gas_q = int(each[~keep].sum())  # component 0 (below threshold) + small ones
         res = HeapCensus(threshold=thr, min_sites=min_sites, heaps=nheaps,
-                         heap_masses=heap_q_each / per_grain, heap_sites=sites[keep],
+                         heap_masses=each[keep] / per_grain, heap_sites=sites[keep],
                          heap_mass=heap_q / per_grain, gas_mass=gas_q / per_grain,
                          total_mass=total_q / per_grain, exact=True, heap_quanta=heap_q,
-                         gas_quanta=gas_q, total_quanta=total_q,
-                         labels=heap_labels if return_labels else None)
+                         gas_quanta=gas_q, total_quanta=total_q, labels=heap_labels)
     else:
         res = HeapCensus(threshold=thr, min_sites=min_sites, heaps=nheaps,
-                         heap_masses=masses / per_grain, heap_sites=sites[keep],
-                         heap_mass=float(masses.sum()) / per_grain,
-                         gas_mass=float(a[gas_sites].sum()) / per_grain,
-                         total_mass=total / per_grain, exact=False,
-                         labels=heap_labels if return_labels else None)
+                         heap_masses=mass[keep] / per_grain, heap_sites=sites[keep],
+                         heap_mass=float(mass[keep].sum()) / per_grain,
+                         gas_mass=float(mass[~keep].sum()) / per_grain,
+                         total_mass=total / per_grain, exact=False, labels=heap_labels)
     return res
 
 
@@ -280,36 +311,45 @@ class RadialS:
         return 2 * math.pi / q1 if q1 > 0 else math.inf
 
 
-@lru_cache(maxsize=8)
-def _shells(L: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """For the rfft2 half plane of an L x L field: the shell of each kept mode
-    (flat index), its weight (2 for a column that stands for a conjugate pair),
-    the flat indices kept (shell <= L//2), and the modes per shell."""
+@lru_cache(maxsize=4)
+def _shells(L: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For the rfft2 half plane of an L x L field: the shell of each mode (flat,
+    intp; shells above L//2 go to the extra bin L//2 + 1, dropped), the weight
+    of each column (2 for a column that stands for a conjugate pair), and the
+    modes per shell 0..L//2."""
     mx = np.rint(np.fft.fftfreq(L) * L).astype(np.int64)
     my = np.arange(L // 2 + 1, dtype=np.int64)
-    s = np.rint(np.sqrt(mx[:, None] ** 2 + my[None, :] ** 2)).astype(np.int64)
+    s = np.rint(np.sqrt(mx[:, None] ** 2 + my[None, :] ** 2)).astype(np.intp)
+    np.minimum(s, L // 2 + 1, out=s)
     w = np.full(my.shape, 2.0)
     w[0] = 1.0
     if L % 2 == 0:
         w[-1] = 1.0  # the Nyquist column is its own conjugate
-    w2 = np.broadcast_to(w, s.shape)
-    keep = np.flatnonzero(s.ravel() <= L // 2)
-    shell = s.ravel()[keep]
-    weight = w2.ravel()[keep]
-    modes = np.bincount(shell, weights=weight, minlength=L // 2 + 1)
-    return shell, weight, keep, modes
+    shell = s.ravel()
+    modes = np.bincount(shell, weights=np.broadcast_to(w, s.shape).ravel(),
+                        minlength=L // 2 + 2)[: L // 2 + 1]
+    return shell, w, modes
 
 
-def radial_structure_factor(n: ArrayLike) -> RadialS:
-    """Circularly averaged S(q) of a square (L, L) density (module docstring)."""
-    a = np.asarray(n, dtype=np.float64)
+def radial_structure_factor(n: ArrayLike, workers: int = -1) -> RadialS:
+    """Circularly averaged S(q) of a square (L, L) density (module docstring).
+
+    `workers`: threads of the FFT (scipy.fft; -1: all cores); the result does
+    not depend on it."""
+    a = np.asarray(n)
     if a.ndim != 2 or a.shape[0] != a.shape[1]:
         raise ValueError(f"n must be a square 2-D array, got shape {a.shape}")
     L = a.shape[0]
-    f = sfft.rfft2(a - a.mean())
-    power = (f.real**2 + f.imag**2).ravel()
-    shell, weight, keep, modes = _shells(L)
-    sums = np.bincount(shell, weights=power[keep] * weight, minlength=L // 2 + 1)
+    d = a.astype(np.float64)  # a copy: the mean is subtracted in place
+    d -= d.mean()
+    f = sfft.rfft2(d, workers=workers, overwrite_x=True)
+    del d
+    power = np.abs(f)
+    del f
+    power *= power
+    shell, w, modes = _shells(L)
+    power *= w  # conjugate pairs count twice
+    sums = np.bincount(shell, weights=power.ravel(), minlength=L // 2 + 2)[: L // 2 + 1]
     S = sums / modes / L**2
     S[0] = 0.0  # the mean mode: zero up to rounding
     q = 2 * math.pi * np.arange(L // 2 + 1) / L
@@ -432,10 +472,11 @@ def scaling_collapse(q: ArrayLike, curves: ArrayLike, *, normalize: str = "varia
         logs.append(v)
     if len(logs) >= 2:
         M = np.array(logs)
-        cnt = np.isfinite(M).sum(axis=0)
-        with np.errstate(invalid="ignore"):
-            mean = np.nanmean(np.where(cnt >= 2, M, np.nan), axis=0)
-            var = np.nanmean((M - mean) ** 2, axis=0)
+        fin = np.isfinite(M)
+        cnt = fin.sum(axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(fin, M, 0.0).sum(axis=0) / cnt
+            var = np.where(fin, (M - mean) ** 2, 0.0).sum(axis=0) / cnt
         spread_x = np.where(cnt >= 2, np.sqrt(var), np.nan)
         ok = np.isfinite(spread_x)
         spread = float(np.sqrt(np.mean(spread_x[ok] ** 2))) if ok.any() else math.nan
@@ -542,3 +583,143 @@ def snapshot_observables(ds, *, threshold_factor: float = 1.0,
                      attrs={"threshold_factor": threshold_factor, "min_sites": min_sites,
                             "L": L})
     return res, masses
+
+
+# ---- an ensemble's evidence for one length scale ------------------------------------
+
+
+#: Snapshots enter the collapse only while R <= this fraction of L: beyond it a
+#: lattice holds a handful of heaps and S(q) a handful of shells (finite size).
+DEFAULT_R_MAX_FRACTION = 0.25
+
+
+def _gm(values: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Geometric mean over `axis` (NaN-skipping) and the standard error of its log."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lg = np.log(values)
+        lg = np.where(np.isfinite(lg), lg, np.nan)
+        n = np.sum(np.isfinite(lg), axis=axis)
+        m = np.nanmean(lg, axis=axis)
+        se = np.nanstd(lg, axis=axis, ddof=1) / np.sqrt(n)
+    return np.exp(m), se
+
+
+def _mean_se(values: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = np.sum(np.isfinite(values), axis=axis)
+        return np.nanmean(values, axis=axis), np.nanstd(values, axis=axis, ddof=1) / np.sqrt(n)
+
+
+def _fit_dict(f: LinearFit | None) -> dict[str, float] | None:
+    if f is None:
+        return None
+    return {"slope": f.slope, "slope_err": f.slope_err, "intercept": f.intercept,
+            "intercept_err": f.intercept_err, "r2": f.r2, "n": f.n}
+
+
+def ensemble_coarsening(obs, ds, gamma: float, *, seed_dim: str = "seed",
+                        window: tuple[float, float] = DEFAULT_COLLAPSE_WINDOW,
+                        r_max_fraction: float = DEFAULT_R_MAX_FRACTION,
+                        collapse_ks: ArrayLike | None = None) -> dict[str, Any]:
+    """Length scales, census and collapse of one gamma's ensemble (JSON-able dict).
+
+    `obs` is `snapshot_observables(ds)[0]`, `ds` the opened sweep (for V(k)).
+    Definitions (docs/coarsening.md):
+
+    - S_ens(q, k): S averaged over the seeds at each snapshot; q1_ens, R_ens
+      from it. R_runs: geometric mean over seeds of each run's R (with the
+      standard error of ln R).
+    - l(k) = V(k)^(1/3) at the snapshot shakes, geometric mean over seeds.
+    - one-scale test: the ratio R_ens / l, and the slope of ln R_ens against
+      ln l over the collapse snapshots (1 when the two lengths are proportional).
+    - growth: the stage fit of the ensemble mean ln V (`fit_stages` on the
+      geometric-mean V) gives z and the growth stage [k0, ks]; R's exponent is
+      fitted over the snapshots inside it (`length_growth`), compared with z/3.
+    - collapse: the snapshots after the onset (k >= k0 of the stage fit, k >= 1)
+      with R_ens <= r_max_fraction L (or the shakes `collapse_ks`), both
+      normalisations; ``early``: the same measure over the snapshots
+      1 <= k < k0 (before the onset), for contrast; ``noise``: the measure
+      between the means of two halves of the seeds at one snapshot, rms over
+      the collapse snapshots, i.e. the spread that sampling alone gives.
+    - census: heaps, gas_fraction and mean_heap_mass, mean and standard error
+      over seeds at each snapshot.
+    """
+    from .stages import fit_stages
+
+    o = obs.sel(gamma=gamma)
+    L = int(obs.attrs["L"])
+    q = o["q"].values
+    ks = np.asarray(o["snapshot_k"].values, dtype=np.int64)
+    S_runs = o["S"].transpose(seed_dim, "snap", "q").values  # (seed, snap, q)
+    ok_runs = np.all(np.isfinite(S_runs), axis=(1, 2))
+    S_runs = S_runs[ok_runs]
+    S_ens = S_runs.mean(axis=0)
+    q1_ens = np.array([first_moment(q, s) for s in S_ens])
+    with np.errstate(divide="ignore"):
+        R_ens = np.where(q1_ens > 0, 2 * math.pi / q1_ens, np.inf)
+    R_runs = o["R"].transpose(seed_dim, "snap").values[ok_runs]
+    R_gm, R_se = _gm(R_runs)
+    V = ds["V"].sel(gamma=gamma).transpose(seed_dim, "k").values[ok_runs]
+    kV = ds["k"].values
+    l_runs = V[:, ks] ** (1 / 3)
+    l_gm, l_se = _gm(l_runs)
+    Vgm = np.exp(np.nanmean(np.log(V), axis=0))
+    good = np.isfinite(Vgm)
+    sf = fit_stages(kV[good], Vgm[good])
+    growth = length_growth(ks, R_ens, V=Vgm[good], k_V=kV[good])
+    k0 = sf.k0 if sf.grew and sf.k0 is not None else math.inf
+    small = R_ens <= r_max_fraction * L
+    if collapse_ks is None:
+        csel = (ks >= max(k0, 1.0)) & small
+    else:
+        csel = np.isin(ks, np.asarray(collapse_ks))
+    esel = (ks >= 1) & (ks < k0) & small
+    coll = {}
+    for norm in ("variance", "q1^2"):
+        coll[norm] = scaling_collapse(q, S_ens[csel], normalize=norm, window=window).spread
+        coll["early " + norm] = scaling_collapse(q, S_ens[esel], normalize=norm,
+                                                 window=window).spread
+    half = S_runs.shape[0] // 2
+    noise = []
+    for j in np.flatnonzero(csel):
+        if half >= 1:
+            pair = [S_runs[:half, j].mean(axis=0), S_runs[half:2 * half, j].mean(axis=0)]
+            noise.append(scaling_collapse(q, pair, window=window).spread)
+    noise_rms = float(np.sqrt(np.nanmean(np.square(noise)))) if noise else math.nan
+    lsel = csel & np.isfinite(R_ens) & np.isfinite(l_gm)
+    one_scale = (linear_fit(np.log(l_gm[lsel]), np.log(R_ens[lsel]))
+                 if lsel.sum() >= 2 else None)
+    census = {}
+    for name in ("heaps", "gas_fraction", "mean_heap_mass"):
+        v = o[name].transpose(seed_dim, "snap").values[ok_runs].astype(np.float64)
+        if name == "heaps":
+            v = np.where(v < 0, np.nan, v)
+        m, se = _mean_se(v)
+        census[name] = m.tolist()
+        census[name + "_err"] = se.tolist()
+    gfit = growth["fit"]
+    return {
+        "gamma": float(gamma), "L": L, "seeds": int(ok_runs.sum()), "k": ks.tolist(),
+        "q1_ens": q1_ens.tolist(), "R_ens": R_ens.tolist(),
+        "R_runs_gm": R_gm.tolist(), "R_runs_lnerr": R_se.tolist(),
+        "l_gm": l_gm.tolist(), "l_lnerr": l_se.tolist(),
+        "R_over_l": (R_ens / l_gm).tolist(),
+        "stage_fit": {"k0": sf.k0, "z": sf.z, "ks": sf.ks, "grew": sf.grew,
+                      "saturated": sf.saturated},
+        "R_growth": {"fit": _fit_dict(gfit), "window": list(growth["window"]),
+                     "n": growth["n"], "source": growth["source"],
+                     "z_over_3": sf.z / 3 if sf.z is not None else None},
+        "collapse": {"ks": ks[csel].tolist(), "window_x": list(window),
+                     "r_max_fraction": r_max_fraction, "spread_variance": coll["variance"],
+                     "spread_q1sq": coll["q1^2"], "noise_split_half": noise_rms,
+                     "early_ks": ks[esel].tolist(),
+                     "early_spread_variance": coll["early variance"],
+                     "early_spread_q1sq": coll["early q1^2"]},
+        "R_over_l_collapse": {
+            "mean": float(np.mean((R_ens / l_gm)[csel])) if csel.any() else math.nan,
+            "rel_spread": (float(np.std((R_ens / l_gm)[csel]) / np.mean((R_ens / l_gm)[csel]))
+                           if csel.any() else math.nan)},
+        "lnR_vs_lnl": _fit_dict(one_scale),
+        "census": census,
+        "S_ens": S_ens, "q": q,  # arrays for the figures (not JSON)
+    }
