@@ -123,7 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     rp = sub.add_parser("reproduce", help="answer the six standard questions (figures, report)",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-                        description="Run the ensembles behind MODEL.md's six questions on "
+                        description="Run the ensembles behind the model's six questions on "
                         "Dask, fit them, and write fig1..fig6 and report.md/json. Resumable: "
                         "rerunning skips completed runs.")
     rp.add_argument("--quick", action="store_true",

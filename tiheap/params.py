@@ -89,7 +89,7 @@ DOCS: dict[str, tuple[str, str]] = {
 
 @dataclass(frozen=True)
 class Params:
-    """Every number that decides a run's physics. Defaults are MODEL.md's."""
+    """Every number that decides a run's physics. Defaults are docs/model.md's."""
 
     L: int = 128
     nbar: float = 1.0
@@ -104,7 +104,7 @@ class Params:
     cutoff: float = 0.01
     shakes: int = 50
     seed: int = 0
-    # Numerical parameters (not in MODEL.md's table; see docs/model.md).
+    # Numerical parameters (docs/model.md, "Numerical method").
     dt: float = 0.04  # chosen by scripts/step_convergence.py (docs/model.md)
     avalanche_dt: float = 0.1
     max_sweeps: int = 1_000_000

@@ -1,4 +1,4 @@
-"""Baselines: the model of MODEL.md written without tiheap, to benchmark against.
+"""Baselines: the model of docs/model.md written without tiheap, to benchmark against.
 
 They are what a careful physicist would write instead of installing tiheap,
 not slow on purpose:

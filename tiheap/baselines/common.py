@@ -14,7 +14,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Model:
-    """Model parameters (MODEL.md's defaults) and the baselines' numerics.
+    """Model parameters (docs/model.md's defaults) and the baselines' numerics.
 
     `dt` is the RK4 step: 0.01, what the physicists' scripts of the speed issue
     used (tiheap's default is 0.04, chosen by an ensemble convergence study,
