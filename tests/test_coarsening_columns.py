@@ -19,6 +19,7 @@ from tiheap.records import (
     OBSERVABLE_COLUMNS,
     SERIES_COLUMNS,
     ShakeRecord,
+    default_observe_every,
     read_series,
     record_from_row,
 )
@@ -82,13 +83,19 @@ def test_run_dir_series_and_params(tmp_path, params):
             RunOptions(out=out, movie="none", quiet=True, progress=False))
     header, rows = read_series(out / "series.csv")
     assert tuple(header) == SERIES_COLUMNS
-    assert all(isinstance(r["heaps"], int) and r["heaps"] >= 0 for r in rows)
+    assert default_observe_every(16) == 2  # small lattices: every 2nd shake
+    for r in rows:
+        assert isinstance(r["heaps"], int)
+        if r["k"] % 2:
+            assert [r[c] for c in OBSERVABLE_COLUMNS] == [NOT_OBSERVED] * 4
+        else:
+            assert r["heaps"] >= 0 and r["q1"] > 0 and 0 <= r["gas_fraction"] <= 1
     text = (out / "series.csv").read_text()
     assert "nan" not in text.lower() and "inf" not in text.lower()
-    assert "observe_every = 1" in (out / "params.toml").read_text()
+    assert "observe_every = 2" in (out / "params.toml").read_text()
     ds = open_run_dir(out)
-    assert ds["heaps"].dtype == np.int64 and ds.attrs["observe_every"] == 1
-    assert (ds["q1"].values > 0).all()
+    assert ds["heaps"].dtype == np.int64 and ds.attrs["observe_every"] == 2
+    assert ds["heaps"].values.tolist()[:2] == [rows[0]["heaps"], -1]
 
 
 def test_resume_keeps_an_old_header(tmp_path):

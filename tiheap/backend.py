@@ -97,7 +97,7 @@ def init(arch: str = "cpu", threads: int | None = None) -> Architecture:
 
 
 def _start(name: str, threads: int | None) -> Architecture:
-    import taichi as ti
+    import taichi as ti  # only when an arch starts: `import tiheap` stays free of Taichi
 
     if name == "metal" and sys.platform != "darwin":
         raise BackendError("arch metal is only available on macOS")

@@ -68,7 +68,7 @@ class Batch(PooledLattices):
         self.observe_every = _observe_every(observe_every, params[0].L)  # as Simulation
         self.R = len(params)
         self._take_state(params)
-        from .kernels import observe
+        from .kernels import observe  # Taichi: as in tiheap.simulation, imported on first use
 
         observe.init_layer(self.state)
         self.k = 0

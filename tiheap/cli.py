@@ -11,8 +11,13 @@ import sys
 from pathlib import Path
 
 from .backend import ARCHES
+from .bench import run_bench
 from .errors import UserError
+from .job import GuardTripped, RunOptions, resume_job, run_job
+from .output import vplot
 from .params import DOCS, Params, default_dt, load_config, xi_from_grain_diameter
+from .sweep.command import add_sweep_parser, sweep_command
+from .sweep.verify import add_verify_parser, verify_command
 
 SUBCOMMANDS = ("run", "resume", "bench", "reproduce", "sweep", "verify", "analyze", "movie")
 
@@ -134,11 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--scheduler", default=None,
                     help="a Dask scheduler address or scheduler JSON file instead")
 
-    from .sweep.command import add_sweep_parser
-
     add_sweep_parser(sub)
-    from .sweep.verify import add_verify_parser
-
     add_verify_parser(sub)
 
     an = sub.add_parser("analyze", help="stage fits of a sweep store or a run directory",
@@ -172,8 +173,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _params_and_options(args: argparse.Namespace):
-    from .job import RunOptions
-
     model, run = ({}, {})
     if args.config is not None:
         model, run = load_config(args.config)
@@ -230,17 +229,15 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or (argv[0] not in SUBCOMMANDS and argv[0] not in ("-h", "--help")):
         argv = ["run", *argv]
     args = build_parser().parse_args(argv)
-    from .job import GuardTripped
-
     try:
         if args.command == "analyze":
+            # Lazy here and below: analysis (SciPy, xarray), movies (imageio, xarray) and
+            # reproduce (Dask) take seconds to import; a run needs none of them.
             from .experiments.analyze import analyze_command
 
             if args.boot < 0:
                 raise UserError("--boot must be >= 0")
             if args.plot:
-                from .output import vplot
-
                 vplot.run_dir_series(args.store)  # a run directory, or exit 2 before fitting
             code = analyze_command(args.store, json_path=args.json, n_boot=args.boot)
             if args.plot and (png := vplot.plot_run_dir(args.store)) is not None:
@@ -252,12 +249,8 @@ def main(argv: list[str] | None = None) -> int:
             return movie_command(args.store, montage=args.montage, out=args.out,
                                  fmt=args.movie_format, fps=args.fps)
         if args.command == "sweep":
-            from .sweep.command import sweep_command
-
             return sweep_command(args)
         if args.command == "verify":
-            from .sweep.verify import verify_command
-
             return verify_command(args)
         if args.command == "reproduce":
             from .experiments.reproduce import reproduce
@@ -268,8 +261,6 @@ def main(argv: list[str] | None = None) -> int:
                   f"{args.out}/ ({sum(rep.wall_s.values()):.0f} s)")
             return 0
         if args.command == "bench":
-            from .bench import run_bench
-
             if (min(args.L) < 4 or args.shakes < 1 or args.repeats < 1 or args.replicas < 0
                     or args.replica_L < 4):
                 raise UserError("bench needs L >= 4, --shakes >= 1, --repeats >= 1, "
@@ -284,13 +275,9 @@ def main(argv: list[str] | None = None) -> int:
                       replica_L=args.replica_L, baselines=baselines)
             return 0
         if args.command == "run" and args.resume is None:
-            from .job import run_job
-
             params, opts = _params_and_options(args)
             result = run_job(params, opts)
         else:
-            from .job import RunOptions, resume_job
-
             directory = args.dir if args.command == "resume" else args.resume
             prev = _previous_run_options(directory)
             opts = RunOptions(arch=args.arch or prev.get("arch_used", "cpu"),

@@ -14,9 +14,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import backend
-from .errors import UserError
+from .errors import SimulationGuardError, UserError
+from .output import checkpoint as ckpt
 from .output import rundir
-from .params import Params
+from .output.vplot import write_run_plot
+from .params import Params, load_config
+from .progress import ProgressBar
+from .records import read_series, record_from_row
+from .simulation import Simulation
 
 
 @dataclass
@@ -82,8 +87,6 @@ def run_job(params: Params, opts: RunOptions) -> RunResult:
     out = Path(opts.out) if opts.out is not None else rundir.default_run_dir(params)
     rundir.check_writable(out)
     arch = _start_arch(opts)
-    from .simulation import Simulation
-
     t0 = time.perf_counter()
     sim = Simulation(params)
     rundir.create(out)
@@ -103,10 +106,6 @@ def resume_job(out: Path, opts: RunOptions, shakes: int | None = None,
     back first; the continued run is bit-identical to one never interrupted
     (same arch; any CPU thread count).
     """
-    from .output import checkpoint as ckpt
-    from .params import load_config
-    from .records import read_series, record_from_row
-
     out = Path(out)
     if not (out / "params.toml").is_file():
         raise UserError(f"{out} is not a tiheap run directory (no params.toml)")
@@ -133,8 +132,6 @@ def resume_job(out: Path, opts: RunOptions, shakes: int | None = None,
     if ck.arch != arch.name:
         print(f"tiheap: warning: checkpoint written on {ck.arch}, resuming on {arch.name}: "
               f"the continuation is statistically, not bitwise, the same", file=sys.stderr)
-    from .simulation import Simulation
-
     t0 = time.perf_counter()
     sim = Simulation(params)
     sim.restore(ck.nq, ck.k, [record_from_row(r) for r in rows])
@@ -161,10 +158,9 @@ def _start_arch(opts: RunOptions) -> backend.Architecture:
 def _drive(sim, out: Path, opts: RunOptions, arch, every: int, t0: float,
            resume_at: int | None) -> RunResult:
     """Attach the writers, run to the end, turn a tripped guard into a message."""
-    from .errors import SimulationGuardError
-    from .output import checkpoint as ckpt
+    # Lazy: the writers import imageio and Pillow (~0.5 s), which only a run needs,
+    # not `tiheap --help`, analyze or a resume refused at once.
     from .output.writers import FinalStateWriter, FrameWriter, SeriesWriter
-    from .progress import ProgressBar
 
     params = sim.params
     outputs = {
@@ -191,8 +187,7 @@ def _drive(sim, out: Path, opts: RunOptions, arch, every: int, t0: float,
                            f"{sim.last_good_state()[0]}) is saved in {saved}") from None
     finally:
         sim.close()
-    from .output.vplot import write_run_plot  # V.png; without matplotlib, one line
-
+    # V.png; without matplotlib, one line
     outputs["V plot"] = write_run_plot(out, records, params, quiet=opts.quiet)
     wall = time.perf_counter() - t0
     return RunResult(out=out, params=params, arch=arch.describe(), records=records,

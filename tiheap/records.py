@@ -52,9 +52,14 @@ NOT_OBSERVED = -1
 
 
 def default_observe_every(L: int) -> int:
-    """Shakes between coarsening observables by default: 1 (every shake)
-    where they cost at most 5% of a shake (scripts/observable_cost.py)."""
-    return 1
+    """Shakes between coarsening observables by default: every shake where
+    they cost at most 5% of a shake, every 2nd below L = 128, where a shake is
+    so short that their fixed ~0.5-1 ms is 6-10% of it. Measured with
+    scripts/observable_cost.py (CPU, 2 threads, gamma = 10; docs/coarsening.md):
+    median cost 4.8% of a shake at L = 128, 2.4% at 512, 4.6% at 4096; 6-10% at
+    L = 32 and 64. Not measured on a GPU, where shakes are faster: pass
+    observe_every there."""
+    return 2 if L < 128 else 1
 
 
 #: Series columns that hold integers (written as such in series.csv); the others are floats.

@@ -3,6 +3,12 @@
 Output, progress and checks are callbacks attached to the simulation, each
 called on its own schedule, so the loop itself never grows special cases
 (the shape of Oceananigans' Simulation/OutputWriter and py-pde's trackers).
+
+Importing this module does not import Taichi: the kernels and the State
+(which do) are imported in the functions that launch them, marked "Taichi"
+below. So the sweep driver (which groups runs with `tiheap.batch`), the job
+and `tiheap.Simulation` can be named, and the CLI can answer --help, without
+starting Taichi.
 """
 
 from __future__ import annotations
@@ -49,7 +55,7 @@ def relax(state, params: Params, pairs_per_check: int | None = None,
     not depend on it. `on_pair(quanta)`, if given, is called after every sweep
     pair with the current (R, L, L) density quanta.
     """
-    from .kernels import avalanche
+    from .kernels import avalanche  # Taichi (module docstring)
 
     p = params
     schedule = kernel_schedule(state)
@@ -114,7 +120,7 @@ def advance(state, p: Params, k: int, lap=None) -> np.ndarray:
 
     `p` gives what the replicas share (the seed, gamma, nbar and delta of each
     are in the State). `lap(phase, since)`, if given, times the phases."""
-    from .kernels import flight, observe
+    from .kernels import flight, observe  # Taichi (module docstring)
 
     lap = lap or (lambda phase, since: time.perf_counter())
     t0 = time.perf_counter()
@@ -166,7 +172,7 @@ def kernel_schedule(state) -> str:
 
 def mass_quanta(state) -> np.ndarray:
     """Total mass of each replica in quanta (int64, exact)."""
-    from .kernels import observe
+    from .kernels import observe  # Taichi (module docstring)
 
     observe.row_sums(state)
     return state.row_mass.to_numpy().sum(axis=1).astype(np.int64)
@@ -217,7 +223,7 @@ def observe_replicas(state, k: int, mass0: np.ndarray | None, steps: np.ndarray 
         rmax_max = s.rmax_max.to_numpy()
     obs = [{}] * s.R
     if observables:
-        from .analysis.coarsening import shake_observables
+        from .analysis.coarsening import shake_observables  # SciPy (~0.3 s), when asked for
 
         nq = s.nq.to_numpy()
         obs = [shake_observables(nq[r]) for r in range(s.R)]
@@ -255,7 +261,7 @@ class PooledLattices:
 
     def _take_state(self, params: Sequence[Params]) -> None:
         self.arch = backend.current() or backend.init("cpu")
-        from . import state as _state  # imported here: needs Taichi initialised
+        from . import state as _state  # Taichi (module docstring), after backend.init
 
         self.state = _state.acquire(params[0].L, len(params),
                                      site_parallel=not self.arch.is_cpu)
@@ -285,7 +291,7 @@ class PooledLattices:
     def _lap(self, phase: str, since: float) -> float:
         """Add the time since `since` to `phase_seconds[phase]`; returns now."""
         if self.profile:
-            import taichi as ti
+            import taichi as ti  # Taichi (module docstring)
 
             ti.sync()  # GPU kernels are asynchronous: attribute time honestly
         now = time.perf_counter()
@@ -377,7 +383,7 @@ class Simulation(PooledLattices):
         draw is a hash of (seed, shake, site, bounce, packet)."""
         if len(records) != k + 1 or [r.k for r in records] != list(range(k + 1)):
             raise ValueError(f"restore needs the records of shakes 0..{k}")
-        from .kernels import observe
+        from .kernels import observe  # Taichi (module docstring)
 
         self.state.set_nq(nq)
         observe.init_rest(self.state)
@@ -414,7 +420,7 @@ class Simulation(PooledLattices):
 
     # ---- internals ----------------------------------------------------
     def _init_layer(self) -> None:
-        from .kernels import observe
+        from .kernels import observe  # Taichi (module docstring)
 
         observe.init_layer(self.state)
         observe.save_previous(self.state)

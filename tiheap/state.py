@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 import taichi as ti
+from taichi.lang.util import to_numpy_type
 
 from .params import QUANTA_PER_GRAIN
 
@@ -103,8 +104,6 @@ class State:
 
     def bytes_per_site(self) -> int:
         """Bytes of Taichi memory per lattice site: the sum over the (R, L, L) fields."""
-        from taichi.lang.util import to_numpy_type
-
         return sum(np.dtype(to_numpy_type(f.dtype)).itemsize for f in vars(self).values()
                    if isinstance(f, ti.Field) and f.shape == (self.R, self.L, self.L))
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -25,7 +26,7 @@ import numpy as np
 
 from ..callbacks import Callback
 from ..errors import UserError
-from ..params import Params, to_toml
+from ..params import Params, split_config, to_toml
 from ..provenance import __version__
 from ..records import ShakeRecord
 from ..schedules import Every, Schedule
@@ -100,8 +101,6 @@ def write_last_good(directory: Path, sim: Simulation, arch: str) -> Path:
 
 def load(path: Path) -> Checkpoint:
     """Read and verify one checkpoint file; CheckpointError if it is not sound."""
-    from ..params import split_config
-
     try:
         with np.load(path, allow_pickle=False) as z:
             fmt = int(z["format"])
@@ -123,8 +122,6 @@ def load(path: Path) -> Checkpoint:
                               f"{type(e).__name__})") from None
     if _digest(nq, k, ptoml, version, arch) != digest:
         raise CheckpointError(f"checkpoint {path} fails its checksum (corrupt)")
-    import tomllib
-
     try:
         model, _ = split_config(tomllib.loads(ptoml), source=str(path))
         params = Params.from_dict(model)

@@ -69,7 +69,7 @@ def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def sweep_command(args: argparse.Namespace) -> int:
     """Run the sweep of parsed `args`; report; return the exit code."""
-    from .runner import run_sweep
+    from .runner import run_sweep  # Dask distributed (~1.5 s): not for --help or a bad spec
 
     # None: a bar on a terminal, lines (one per run, a status line) otherwise.
     progress = args.progress is not False

@@ -201,7 +201,7 @@ def _snapshot_vars(loaded: dict[tuple, dict], shape: tuple, dims: list[str],
     usually needs a few of them. ``snapshot_k`` is a coordinate over snap
     when every run kept the same shakes, else a variable over (axes..., snap).
     """
-    import dask.array as da
+    import dask.array as da  # Dask (~1 s): only a store with snapshots needs it
 
     with_snaps = {c: r for c, r in loaded.items() if r["snapshots"].shape[0] > 0}
     if not with_snaps:

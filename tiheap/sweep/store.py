@@ -47,6 +47,7 @@ import shutil
 import socket
 import uuid
 from collections.abc import Iterable, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -110,7 +111,7 @@ def init_store(path: str | Path, spec_dict: dict[str, Any], axes: Mapping[str, I
     and new runs, so nothing already computed disappears from `open_sweep`.
     Returns the root attribute as written.
     """
-    import zarr
+    import zarr  # zarr (~0.6 s): the cheap check of a group reads its JSON without it
 
     path = Path(path)
     if path.exists() and not path.is_dir():
@@ -196,8 +197,6 @@ def check_runs(store: str | Path, run_ids: Iterable[str],
     A few threads overlap the file reads (and, with `full`, the decoding and
     hashing, which release the GIL).
     """
-    from concurrent.futures import ThreadPoolExecutor
-
     run_ids = list(run_ids)
     with ThreadPoolExecutor(max_workers=8) as pool:
         out = pool.map(lambda r: check_run(store, r, full), run_ids)
@@ -258,7 +257,7 @@ def write_run(store: str | Path, run_id: str, data: RunData) -> str:
     already there (another task won; ours is discarded, the results being
     identical for identical parameters).
     """
-    import zarr
+    import zarr  # zarr (~0.6 s): see init_store
     from zarr.storage import LocalStore
 
     store = Path(store).absolute()
@@ -380,7 +379,7 @@ def read_run(store: str | Path, run_id: str, snapshots: bool = True) -> dict[str
     the manifest's checksums as they are read. A run that is not complete, or
     is damaged, is a UserError saying what is wrong.
     """
-    import zarr
+    import zarr  # zarr (~0.6 s): see init_store
 
     status, reason = check_run(store, run_id)
     if status != COMPLETE:

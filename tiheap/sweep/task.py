@@ -19,10 +19,12 @@ from typing import Any
 import numpy as np
 
 from .. import backend, provenance
+from ..batch import Batch
 from ..callbacks import Callback
 from ..params import Params
 from ..records import SERIES_COLUMNS, default_observe_every
 from ..schedules import AtShakes, Schedule
+from ..simulation import Simulation
 from . import store
 
 
@@ -68,7 +70,6 @@ def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
         return done
     params = Params.from_dict(dict(params_dict))
     running = backend.init(arch, threads)
-    from ..simulation import Simulation  # Taichi: only in the worker, after backend.init
 
     snaps = _Snapshots(AtShakes(tuple(snapshot_ks)))
     with Simulation(params, [snaps]) as sim:
@@ -130,7 +131,6 @@ def _run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[in
     if todo:
         params = [Params.from_dict(dict(run["params"])) for run in todo]
         running = backend.init(arch, threads)
-        from ..batch import Batch  # Taichi: only in the worker, after backend.init
 
         snaps = _Snapshots(AtShakes(tuple(snapshot_ks)))  # frames of all replicas
         with Batch(params, [snaps]) as batch:
