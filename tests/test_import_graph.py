@@ -1,0 +1,83 @@
+"""scripts/import_graph.py: the package's imports point one way (no Taichi; fast)."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SCRIPT = REPO / "scripts" / "import_graph.py"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("import_graph", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _package(root: Path, files: dict[str, str]) -> Path:
+    pkg = root / "tiheap"
+    for name, text in files.items():
+        path = pkg / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    return pkg
+
+
+def test_finds_cycles_and_upward_and_sideways_arrows(tmp_path):
+    g = _load()
+    pkg = _package(tmp_path, {
+        "__init__.py": "from .params import Params\n",
+        "errors.py": "",
+        "params.py": "from .errors import E\n"
+                     "def f():\n    from .simulation import Simulation  # lazy: still counts\n",
+        "simulation.py": "from typing import TYPE_CHECKING\nfrom . import params\n"
+                         "if TYPE_CHECKING:\n    from .job import X  # annotations: left out\n",
+        "job.py": "",
+        "output/__init__.py": "",
+        "output/a.py": "from ..sweep import b\nfrom . import c\n",
+        "output/c.py": "from .a import x\n",
+        "sweep/__init__.py": "",
+        "sweep/b.py": "import tiheap.errors\n",
+    })
+    mods = g.module_graph(pkg)
+    assert mods["tiheap.params"] == {"tiheap.errors", "tiheap.simulation"}
+    assert mods["tiheap.simulation"] == {"tiheap.params"}  # not job (TYPE_CHECKING)
+    assert mods["tiheap.output.a"] == {"tiheap.sweep.b", "tiheap.output.c"}
+    assert mods["tiheap.sweep.b"] == {"tiheap.errors"}
+    assert g.cycles(mods) == [["tiheap.output.a", "tiheap.output.c"],
+                              ["tiheap.params", "tiheap.simulation"]]
+    up, side, unplaced = g.arrows(mods)
+    assert up == ["params (floor 1) -> simulation (floor 4): tiheap.params imports "
+                  "tiheap.simulation"]
+    assert side == ["output -> sweep (both floor 6): tiheap.output.a imports tiheap.sweep.b"]
+    assert unplaced == []
+    text, ok = g.report(pkg)
+    assert not ok and "NOT OK" in text and "upward arrows: 1" in text
+
+
+def test_a_new_unit_must_be_given_a_floor(tmp_path):
+    g = _load()
+    pkg = _package(tmp_path, {"__init__.py": "", "gadget.py": "from . import errors\n",
+                              "errors.py": ""})
+    assert g.arrows(g.module_graph(pkg))[2] == ["gadget"]
+
+
+def test_the_package_graph():
+    """The script runs on the repository in well under a second, and the layers
+    of everything below experiments/ hold: no cycle, no upward or sideways
+    arrow among them."""
+    r = subprocess.run([sys.executable, str(SCRIPT)], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode in (0, 1), r.stderr
+    assert "floors, low to high" in r.stdout and "unit cycles: none" in r.stdout
+    g = _load()
+    mods = g.module_graph(REPO / "tiheap")
+    up, side, unplaced = g.arrows(mods)
+    below = [x for x in up + side if not x.startswith("experiments ")]
+    assert below == [] and unplaced == []
+    assert [c for c in g.cycles(mods)
+            if not all(m.startswith("tiheap.experiments.") for m in c)] == []
