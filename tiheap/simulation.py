@@ -24,13 +24,13 @@ from .callbacks import Callback
 from .errors import SimulationGuardError
 from .kernels.args import KernelArgs
 from .params import N_SITE_MAX, QUANTA_PER_GRAIN, Params
-from .records import SERIES_COLUMNS, ShakeRecord, default_observe_every
+from .records import ShakeRecord, default_observe_every
 
-#: Re-exported: the record schema and the callback protocol live in
-#: tiheap.records and tiheap.callbacks (no Taichi); these names stay importable
-#: from here for code written against the older layout.
-__all__ = ["SERIES_COLUMNS", "Callback", "PooledLattices", "ShakeRecord", "Simulation",
-           "advance", "kernel_schedule", "mass_quanta", "observe_replicas", "relax"]
+# The record schema (ShakeRecord, SERIES_COLUMNS) is tiheap.records' and the
+# callback protocol tiheap.callbacks': both need no Taichi, and nothing imports
+# them from here any more.
+__all__ = ["PooledLattices", "Simulation", "advance", "kernel_schedule", "mass_quanta",
+           "observe_replicas", "relax"]
 
 #: RK4 steps per kernel launch of each flight schedule (kernels/flight.py);
 #: the host checks `flying_total` after each launch. Steps after the last
