@@ -152,6 +152,32 @@ def fig_lengths(path: Path, results: Sequence[dict[str, Any]], title: str = "") 
     return _save(fig, path)
 
 
+def fig_finite_size(path: Path, by_L: dict[int, Sequence[dict[str, Any]]],
+                    gammas: Sequence[float]) -> Path:
+    """R_ens(k) and l(k) = V^(1/3) at the snapshot shakes for each lattice size,
+    one panel per gamma: where the curves of two L agree, L does not matter."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(gammas), figsize=(4.2 * len(gammas), 3.8),
+                             layout="constrained", squeeze=False)
+    Ls = sorted(by_L)
+    for ax, g in zip(axes[0], gammas, strict=True):
+        for L, col in zip(Ls, _colors(len(Ls)), strict=True):
+            r = next((x for x in by_L[L] if x["gamma"] == g), None)
+            if r is None:
+                continue
+            k = np.asarray(r["k"])
+            m = k >= 1
+            ax.loglog(k[m], np.asarray(r["R_ens"])[m], "o-", ms=3, color=col,
+                      label=f"R, L = {L}")
+            ax.loglog(k[m], 10 * np.asarray(r["l_gm"])[m], "s--", ms=3, color=col, lw=0.8,
+                      label=f"10 l, L = {L}")
+            ax.axhline(L / 4, color=col, lw=0.6, ls=":")
+        ax.set(xlabel="k (shakes)", ylabel="length (a)", title=f"gamma = {g:g}")
+        ax.legend(fontsize=6)
+    fig.suptitle("R = 2 pi / q1 and 10 V^(1/3) by lattice size (dotted: L/4)")
+    return _save(fig, path)
+
+
 # ---- heap-size distribution --------------------------------------------------------------
 
 
@@ -201,6 +227,7 @@ def evidence(stores: Sequence[str | Path], out: str | Path, *,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summary: dict[str, Any] = {"definitions": "docs/coarsening.md", "stores": {}}
+    by_L: dict[int, list[dict[str, Any]]] = {}
     for store in stores:
         ds = tiheap.open_sweep(store)
         obs, masses = co.snapshot_observables(ds)
@@ -208,6 +235,7 @@ def evidence(stores: Sequence[str | Path], out: str | Path, *,
         tag = f"L{L}"
         gammas = [float(g) for g in obs["gamma"].values]
         results = [co.ensemble_coarsening(obs, ds, g) for g in gammas]
+        by_L[L] = results
         figs = []
         for r in results:
             if collapse_gammas is None or r["gamma"] in collapse_gammas:
@@ -241,6 +269,12 @@ def evidence(stores: Sequence[str | Path], out: str | Path, *,
                                  "mean_mass": d["mean_mass"]} for lab, d in dists.items()},
             "figures": [p.name for p in figs],
         }
+    if len(by_L) > 1:
+        common = sorted(set.intersection(*[{r["gamma"] for r in v} for v in by_L.values()]))
+        pick = [g for g in common if collapse_gammas is None or g in collapse_gammas][:3]
+        if pick:
+            p = fig_finite_size(out / "finite_size.png", by_L, pick)
+            summary["finite_size_figure"] = p.name
     (out / "coarsening.json").write_text(json.dumps(_jsonable(summary), indent=1) + "\n")
     return summary
 
