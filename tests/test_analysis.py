@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -200,28 +201,30 @@ def test_ensemble_fit_bootstrap_errors_finite_and_shrink():
     large = ensemble_fit(k, _ensemble(96, rng), n_boot=100, seed=1)
     scattered = ensemble_fit(k, _ensemble(16, rng, k0_scatter=0.2), n_boot=100, seed=1)
     for res in (small, large, scattered):
-        assert res["fit"].grew and res["fit"].saturated
-        assert len(res["runs"]) == res["n_runs"]
-        assert res["frac_grew"] == 1.0 and res["frac_grew_se"] == 0.0
+        assert res.fit.grew and res.fit.saturated
+        assert len(res.runs) == res.n_runs
+        assert res.frac_grew == 1.0 and res.frac_grew_se == 0.0
         for name in ("k0", "log10_k0", "z", "ks"):
-            assert math.isfinite(res[name])
-            assert math.isfinite(res[f"{name}_se"]) and res[f"{name}_se"] > 0
-            lo, hi = res[f"{name}_ci68"]
+            e = res[name]
+            assert math.isfinite(e.mean_fit) and e.mean_fit_se > 0
+            lo, hi = e.mean_fit_ci68
             assert lo <= hi
-            assert res[f"{name}_defined_frac"] == 1.0
-            assert math.isfinite(res[f"runs_{name}_mean"])
-            assert math.isfinite(res[f"runs_{name}_sem"]) and res[f"runs_{name}_sem"] > 0
-        assert abs(math.log(res["k0"] / 5.0)) < 0.2
-        assert abs(res["z"] / 1.5 - 1) < 0.1
-        assert abs(math.log(res["ks"] / 30.0)) < 0.1
+            assert e.mean_fit_defined_frac == 1.0
+            assert math.isfinite(e.mean) and e.sem > 0
+            assert e.median_ci68[0] <= e.median <= e.median_ci68[1]
+            assert e.n_defined == res.n_runs
+        assert abs(math.log(res["k0"].mean_fit / 5.0)) < 0.2
+        assert abs(res["z"].mean_fit / 1.5 - 1) < 0.1
+        assert abs(math.log(res["ks"].mean_fit / 30.0)) < 0.1
     # 16x the runs: errors ~ 4x smaller; demand at least 2x (an error from 6 runs
     # is itself uncertain by ~30%).
     for name in ("log10_k0", "z", "ks"):
-        assert large[f"{name}_se"] < small[f"{name}_se"] / 2.0, name
-        assert large[f"runs_{name}_sem"] < small[f"runs_{name}_sem"] / 2.0, name
+        assert large[name].mean_fit_se < small[name].mean_fit_se / 2.0, name
+        assert large[name].sem < small[name].sem / 2.0, name
+        assert large[name].median_err < small[name].median_err / 2.0, name
     # The bootstrap error of z matches the run-to-run scatter of z (0.1) / sqrt(n_runs)
     # (0.9-1.25 of it over 12 seeds).
-    assert large["z_se"] == pytest.approx(0.1 / math.sqrt(96), rel=0.35)
+    assert large["z"].mean_fit_se == pytest.approx(0.1 / math.sqrt(96), rel=0.35)
 
 
 def test_ensemble_fit_fraction_grew_and_determinism():
@@ -230,22 +233,28 @@ def test_ensemble_fit_fraction_grew_and_determinism():
     k = np.arange(51.0)
     a = ensemble_fit(k, V, n_boot=50, seed=3)
     b = ensemble_fit(k, V, n_boot=50, seed=3)
-    assert a["frac_grew"] == pytest.approx(8 / 12)
-    assert a["frac_grew_se"] == pytest.approx(math.sqrt((8 / 12) * (4 / 12) / 12))
-    assert [f.grew for f in a["runs"]] == [False] * 4 + [True] * 8
-    assert a["k0_se"] == b["k0_se"] and a["z_ci68"] == b["z_ci68"]
+    assert a.frac_grew == pytest.approx(8 / 12)
+    assert a.frac_grew_se == pytest.approx(math.sqrt((8 / 12) * (4 / 12) / 12))
+    assert [f.grew for f in a.runs] == [False] * 4 + [True] * 8
+    assert a["k0"] == b["k0"] and a["z"].mean_fit_ci68 == b["z"].mean_fit_ci68
+    assert a["z"].n_defined == 8  # the flat runs have no z
     with pytest.raises(ValueError):
         ensemble_fit(k, V[:, :-1])
 
 
-def test_ensemble_fit_no_growth_gives_nan():
+def test_ensemble_fit_no_growth_gives_none():
     rng = np.random.default_rng(23)
     V = np.array([synth(40, 5.0, 0.0, None, rng=rng)[1] for _ in range(6)])
     res = ensemble_fit(np.arange(41.0), V, n_boot=30)
-    assert not res["fit"].grew
-    assert math.isnan(res["k0"]) and math.isnan(res["z"]) and math.isnan(res["ks"])
-    assert res["k0_defined_frac"] == 0.0 and math.isnan(res["k0_se"])
-    assert res["frac_grew"] == 0.0
+    assert not res.fit.grew
+    for name in ("k0", "z", "ks"):
+        e = res[name]
+        assert e.mean_fit is None and e.median is None and e.n_defined == 0
+        assert e.mean_fit_se is None
+    assert res["k0"].mean_fit_defined_frac == 0.0
+    assert res.frac_grew == 0.0
+    json.dumps(res.to_dict(), allow_nan=False)  # strict JSON
+
 
 
 # --- depinning ----------------------------------------------------------------

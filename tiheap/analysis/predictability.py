@@ -50,7 +50,16 @@ from numpy.typing import ArrayLike
 
 from .stages import StageFit
 
-__all__ = ["OnsetSpread", "critical_gamma", "onset_spread", "onset_spread_by_gamma"]
+__all__ = [
+    "ONSET_CHANGE_DEFINITION",
+    "OnsetChange",
+    "OnsetSpread",
+    "critical_gamma",
+    "onset_change",
+    "onset_iqr",
+    "onset_spread",
+    "onset_spread_by_gamma",
+]
 
 
 @dataclass(frozen=True)
@@ -162,3 +171,175 @@ def critical_gamma(
     i = int(np.flatnonzero(~above)[-1]) + 1  # first index of the final run of exceedances
     g0, g1, s0, s1 = g[i - 1], g[i], s[i - 1], s[i]
     return float(g0 + (threshold - s0) * (g1 - g0) / (s1 - s0))
+
+
+# ---- gamma_c from the onset distribution (a change point) ----------------------
+
+ONSET_CHANGE_DEFINITION = """\
+Onset distribution at one gamma: the per-run onsets k0 of the growth-stage
+fit (`tiheap.analysis.growth`), with runs that never grew within K counted
+as k0 = +inf (censored). Its spread s is the interquartile range of
+log10 k0 over all runs, with nearest-rank quartiles (censored runs sit in
+the upper tail); s is +inf when the upper quartile is a censored run (about
+a quarter of the runs or more never grew),
+and `frac_grew` is reported beside it. The bootstrap standard error of s
+(runs resampled within each gamma) weights the fit below.
+
+gamma_c is a change point of s(gamma): three models are fitted to the finite
+s by weighted least squares (weights 1 / se^2, se floored at 0.01 dex) -
+constant (p = 1), straight line (p = 2), and a hinge
+s = a + b max(gamma - gamma_c, 0) with b > 0 (p = 3, gamma_c on a fine grid
+between the second-lowest and second-highest gamma). With chi^2 the weighted
+residual sum, BIC = chi^2 + p ln n. The hinge is chosen when its BIC is
+lower than both others' by more than `bic_margin` (6); gamma_c is then its
+corner, with a 68% bootstrap interval (runs resampled within each gamma, the
+hinge refitted) and the fraction of resamples in which the hinge is still
+chosen. Otherwise there is no gamma_c in the gammas sampled and the result
+says which model won.
+"""
+
+_SE_FLOOR = 0.01  # dex: a spread is never known better than this
+
+
+def onset_iqr(k0: Sequence[float | None], K: float | None = None) -> float:
+    """IQR of log10 k0 over runs; a run that never grew (None / NaN / inf) counts
+    as k0 = K when K is given (censored: a lower bound), else as +inf.
+
+    Nearest-rank quartiles (NumPy's "inverted_cdf"), so a censored run is
+    never interpolated with a finite one: without K, +inf when the upper
+    quartile is a censored run. NaN for fewer than two runs.
+    """
+    never = math.inf if K is None else math.log10(K)
+    v = np.array([never if (a is None or not np.isfinite(a)) else math.log10(a) for a in k0])
+    if v.size < 2:
+        return math.nan
+    q25, q75 = np.percentile(v, [25.0, 75.0], method="inverted_cdf")
+    if not np.isfinite(q75):
+        return math.inf
+    return float(q75 - q25)
+
+
+@dataclass(frozen=True)
+class OnsetChange:
+    """gamma_c from the change of the onset distribution (ONSET_CHANGE_DEFINITION)."""
+
+    gammas: tuple[float, ...]
+    spread: tuple[float | None, ...]  # IQR of log10 k0 (None: +inf)
+    spread_se: tuple[float | None, ...]
+    frac_grew: tuple[float, ...]
+    median_log10_k0: tuple[float | None, ...]
+    n_runs: tuple[int, ...]
+    bic: dict[str, float]
+    model: str  # "hinge", "line" or "constant"
+    gamma_c: float | None
+    gamma_c_ci68: tuple[float, float] | None
+    hinge_frac: float | None  # fraction of resamples choosing the hinge
+    hinge_gamma_c: float | None  # the hinge corner even when not chosen
+
+
+def _fit_models(g: np.ndarray, s: np.ndarray, se: np.ndarray, grid: np.ndarray):
+    w = 1.0 / np.maximum(se, _SE_FLOOR) ** 2
+    n = g.size
+    out = {}
+    a = float(np.sum(w * s) / np.sum(w))
+    out["constant"] = (float(np.sum(w * (s - a) ** 2)), 1, None)
+    X = np.stack([np.ones(n), g], axis=1)
+    beta = np.linalg.lstsq(X * np.sqrt(w)[:, None], s * np.sqrt(w), rcond=None)[0]
+    out["line"] = (float(np.sum(w * (s - X @ beta) ** 2)), 2, None)
+    # The hinge for every grid corner at once: weighted LS of s on [1, max(g - gc, 0)].
+    h = np.maximum(g[None, :] - grid[:, None], 0.0)  # (n_grid, n)
+    sw, shw, shhw = w.sum(), h @ w, (h * h) @ w
+    ssw, shsw = float(w @ s), h @ (w * s)
+    det = sw * shhw - shw * shw
+    with np.errstate(divide="ignore", invalid="ignore"):
+        b = (sw * shsw - shw * ssw) / det
+        a0 = (ssw - b * shw) / sw
+    chi = ((s[None, :] - a0[:, None] - b[:, None] * h) ** 2) @ w
+    chi = np.where((det > 1e-12) & (b > 0), chi, np.inf)
+    i = int(np.argmin(chi))
+    best = (float(chi[i]), float(grid[i])) if np.isfinite(chi[i]) else (math.inf, None)
+    out["hinge"] = (best[0], 3, best[1])
+    bic = {m: (c + p * math.log(n) if math.isfinite(c) else math.inf)
+           for m, (c, p, _) in out.items()}
+    return bic, best[1]
+
+
+def _choose(bic: dict[str, float], margin: float) -> str:
+    other = min(bic["constant"], bic["line"])
+    if bic["hinge"] < other - margin:
+        return "hinge"
+    return "line" if bic["line"] < bic["constant"] - margin else "constant"
+
+
+def onset_change(
+    gammas: ArrayLike,
+    k0_by_gamma: Sequence[Sequence[float | None]],
+    K: float,
+    *,
+    n_boot: int = 200,
+    seed: int = 0,
+    bic_margin: float = 6.0,
+) -> OnsetChange:
+    """gamma_c from per-run onsets k0 at each gamma (ONSET_CHANGE_DEFINITION); K is
+    the number of shakes of the runs (where runs that never grew are censored)."""
+    g = np.asarray(gammas, dtype=np.float64).ravel()
+    if g.size != len(k0_by_gamma):
+        raise ValueError("one list of onsets per gamma is needed")
+    if g.size < 4:
+        raise ValueError("a change point needs at least 4 gammas")
+    order = np.argsort(g, kind="stable")
+    g = g[order]
+    runs = [[None if (v is None or not np.isfinite(v)) else float(v) for v in k0_by_gamma[i]]
+            for i in order]
+    rng = np.random.default_rng(seed)
+    s = np.array([onset_iqr(r, K) for r in runs])
+    boot = np.full((n_boot, g.size), np.nan)
+    for j, r in enumerate(runs):
+        arr = np.array([np.nan if v is None else v for v in r])
+        for b in range(n_boot):
+            boot[b, j] = onset_iqr(list(arr[rng.integers(0, arr.size, arr.size)]), K)
+    se = np.array([float(np.std(col[np.isfinite(col)], ddof=1))
+                   if np.sum(np.isfinite(col)) >= 2 else math.nan for col in boot.T])
+    se = np.where(np.isfinite(se), se, _SE_FLOOR)
+
+    def prepared(sv: np.ndarray):
+        return sv if np.isfinite(sv).all() else None
+
+    grid = np.linspace(g[1], g[-2], 201)
+    sp = prepared(s)
+    if sp is None:
+        raise ValueError("an onset spread is undefined (fewer than two runs at a gamma)")
+    bic, gc_hinge = _fit_models(g, sp, se, grid)
+    model = _choose(bic, bic_margin)
+    gcs, chosen = [], 0
+    for b in range(n_boot):
+        spb = prepared(boot[b])
+        if spb is None:
+            continue
+        bb, gcb = _fit_models(g, spb, se, grid)
+        if gcb is not None:
+            gcs.append(gcb)
+        chosen += _choose(bb, bic_margin) == "hinge"
+    ci = _pct68(gcs) if (model == "hinge" and len(gcs) >= 2) else None
+    grew = [sum(v is not None for v in r) / max(len(r), 1) for r in runs]
+    med = []
+    for r in runs:
+        fin = [math.log10(v) for v in r if v is not None]
+        # The median run is censored when more than half never grew.
+        med.append(float(np.median(fin + [math.inf] * (len(r) - len(fin))))
+                   if 2 * len(fin) > len(r) else None)
+    return OnsetChange(
+        gammas=tuple(float(x) for x in g),
+        spread=tuple(None if not math.isfinite(v) else float(v) for v in s),
+        spread_se=tuple(float(v) for v in se),
+        frac_grew=tuple(grew), median_log10_k0=tuple(med),
+        n_runs=tuple(len(r) for r in runs),
+        bic={m: float(v) for m, v in bic.items()}, model=model,
+        gamma_c=gc_hinge if model == "hinge" else None, gamma_c_ci68=ci,
+        hinge_frac=chosen / n_boot if n_boot else None, hinge_gamma_c=gc_hinge,
+    )
+
+
+def _pct68(v: Sequence[float]) -> tuple[float, float]:
+    lo, hi = np.percentile(np.asarray(v, dtype=np.float64), [15.865525, 84.134475])
+    return float(lo), float(hi)

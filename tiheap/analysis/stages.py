@@ -58,18 +58,23 @@ Otherwise `grew=False` and the fit reported is the flat one: k0 = z = ks = None
 Using the fitted rise, not V(K)/V(1), makes the decision insensitive to the
 noise of single points.
 
-`ensemble_fit` fits the ensemble mean of ln V over runs (the log of the
-geometric-mean V), with the same definition, and bootstraps over runs.
+`ensemble_fit` fits every run and the ensemble mean of ln V over runs (the
+log of the geometric-mean V) with the same definition, with bootstrap
+intervals over runs (`tiheap.analysis.ensemble`). This three-piece fit is
+kept for comparison: its single power-law piece averages the fast growth
+with the slow merging that follows it, so its z and k0 move with K; the
+growth-stage fit of `tiheap.analysis.growth` separates them.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from .ensemble import EnsembleFit, ensemble
 
 __all__ = ["DEFAULT_MIN_RISE", "StageFit", "ensemble_fit", "fit_stages"]
 
@@ -352,18 +357,6 @@ def fit_stages(
     )
 
 
-def _boot_summary(values: list[float | None], n_boot: int) -> dict[str, Any]:
-    v = np.array([np.nan if a is None else a for a in values], dtype=np.float64)
-    v = v[np.isfinite(v)]
-    out: dict[str, Any] = {"defined_frac": v.size / n_boot if n_boot else math.nan}
-    if v.size >= 2:
-        lo, hi = np.percentile(v, [15.865525, 84.134475])
-        out.update(se=float(v.std(ddof=1)), ci68=(float(lo), float(hi)))
-    else:
-        out.update(se=math.nan, ci68=(math.nan, math.nan))
-    return out
-
-
 def ensemble_fit(
     k: ArrayLike,
     V_runs: ArrayLike,
@@ -374,97 +367,15 @@ def ensemble_fit(
     min_plateau: int = 3,
     min_growth_points: int = 3,
     bic_margin: float = 6.0,
-) -> dict[str, Any]:
-    """Stage fit of an ensemble of runs, with bootstrap errors over runs.
+) -> EnsembleFit:
+    """Three-piece stage fits of an ensemble: every run and the mean of ln V.
 
     k: shakes, shape (n_k,). V_runs: V of each run, shape (n_runs, n_k).
-
-    The ensemble curve is the mean over runs of ln V at each k (the geometric
-    mean of V); it is fitted by `fit_stages` with the given options. The
-    bootstrap draws n_runs runs with replacement, `n_boot` times (NumPy
-    `default_rng(seed)`), and refits the mean ln V of each resample. For each
-    of k0, log10_k0, z, ks the result holds the fit value (NaN if undefined:
-    no growth, or ks when unsaturated) and, over the resamples where it is
-    defined, `<name>_se` (standard deviation, ddof=1), `<name>_ci68` (15.87th
-    and 84.13th percentiles) and `<name>_defined_frac` (fraction of resamples
-    in which it is defined: for k0 the fraction that grew, for ks the fraction
-    that saturated). Each run is also fitted on its own: `runs` holds these
-    StageFits and `frac_grew` the fraction of runs with `grew=True`, with the
-    binomial standard error `frac_grew_se` = sqrt(p (1 - p) / n_runs);
-    `runs_<name>_mean` and `runs_<name>_sem` are the mean of the per-run
-    values over the runs where defined and its standard error
-    (std(ddof=1) / sqrt(count); NaN with fewer than 2).
-
-    The two estimates answer different questions. The fit of the mean curve
-    is "the onset of the typical (geometric-mean) V(k)"; when k0 scatters from
-    run to run the mean curve has a rounded corner, the piecewise model is then
-    only approximate, and the bootstrap distribution of k0 can have several
-    modes a fraction of a shake apart (local minima of RSS at the data
-    points), so its errors stop shrinking at the level of that misfit. The
-    per-run mean is "the average onset of one run".
-
-    Keys: fit, k0, k0_se, k0_ci68, k0_defined_frac, runs_k0_mean, runs_k0_sem,
-    the same for log10_k0, z and ks, then frac_grew, frac_grew_se, runs,
-    n_runs, n_boot, seed.
+    Returns an `EnsembleFit` with an `Estimate` for k0, log10_k0, z and ks
+    (definitions in `tiheap.analysis.ensemble`); the fit of the mean is
+    bootstrapped over runs with `n_boot` resamples (NumPy `default_rng(seed)`).
+    Kept for comparison with the growth-stage fit of `tiheap.analysis.growth`.
     """
-    ka = np.asarray(k, dtype=np.float64).ravel()
-    vr = np.asarray(V_runs, dtype=np.float64)
-    if vr.ndim == 1:
-        vr = vr[None, :]
-    if vr.ndim != 2 or vr.shape[1] != ka.size:
-        raise ValueError(f"V_runs must have shape (n_runs, {ka.size}), got {vr.shape}")
-    n_runs = vr.shape[0]
-    if n_runs < 1:
-        raise ValueError("need at least one run")
-    if n_boot < 0:
-        raise ValueError("n_boot must be >= 0")
-    use = ka >= 1.0
-    if not (np.all(np.isfinite(vr[:, use])) and np.all(vr[:, use] > 0.0)):
-        raise ValueError("V must be finite and > 0 at every fitted shake (k >= 1)")
-    opts: dict[str, Any] = dict(
-        min_rise=min_rise,
-        min_plateau=min_plateau,
-        min_growth_points=min_growth_points,
-        bic_margin=bic_margin,
-    )
-
-    logv = np.full(vr.shape, np.nan)
-    logv[:, use] = np.log(vr[:, use])
-    kf = ka[use]
-
-    def fit_mean(rows: np.ndarray) -> StageFit:
-        return fit_stages(kf, np.exp(logv[rows][:, use].mean(axis=0)), **opts)
-
-    main = fit_mean(np.arange(n_runs))
-    runs = tuple(fit_stages(kf, vr[r, use], **opts) for r in range(n_runs))
-    rng = np.random.default_rng(seed)
-    boots = [fit_mean(rng.integers(0, n_runs, n_runs)) for _ in range(n_boot)]
-
-    def val(f: StageFit, name: str) -> float | None:
-        if name == "log10_k0":
-            return None if f.k0 is None else math.log10(f.k0)
-        return getattr(f, name)
-
-    out: dict[str, Any] = {"fit": main}
-    for name in ("k0", "log10_k0", "z", "ks"):
-        v = val(main, name)
-        out[name] = math.nan if v is None else float(v)
-        s = _boot_summary([val(b, name) for b in boots], n_boot)
-        out[f"{name}_se"] = s["se"]
-        out[f"{name}_ci68"] = s["ci68"]
-        out[f"{name}_defined_frac"] = s["defined_frac"]
-        per_run = np.array([np.nan if (v := val(f, name)) is None else v for f in runs])
-        per_run = per_run[np.isfinite(per_run)]
-        m = per_run.size
-        out[f"runs_{name}_mean"] = float(per_run.mean()) if m else math.nan
-        out[f"runs_{name}_sem"] = float(per_run.std(ddof=1) / math.sqrt(m)) if m >= 2 else math.nan
-    p = sum(f.grew for f in runs) / n_runs
-    out.update(
-        frac_grew=p,
-        frac_grew_se=math.sqrt(p * (1.0 - p) / n_runs),
-        runs=runs,
-        n_runs=n_runs,
-        n_boot=n_boot,
-        seed=seed,
-    )
-    return out
+    return ensemble(k, V_runs, fit_stages, ("k0", "log10_k0", "z", "ks"), n_boot=n_boot,
+                    seed=seed, min_rise=min_rise, min_plateau=min_plateau,
+                    min_growth_points=min_growth_points, bic_margin=bic_margin)

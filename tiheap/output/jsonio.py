@@ -1,0 +1,50 @@
+"""Strict JSON for every result file: undefined numbers are null, never NaN.
+
+Other tools (jq, JavaScript, most JSON parsers) reject NaN and Infinity, so
+`to_jsonable` turns every non-finite float into None, dataclasses into
+dicts, tuples into lists and NumPy values into Python ones, and
+`write_json` writes with `allow_nan=False` (a value that slipped through is
+an error, not a silent NaN), atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, is_dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .files import atomic_write
+
+__all__ = ["to_jsonable", "write_json"]
+
+
+def to_jsonable(obj: Any) -> Any:
+    """A structure of dict/list/str/int/float/bool/None with no NaN or infinity."""
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return to_jsonable(asdict(obj))
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def write_json(obj: Any, path: str | Path, indent: int | None = 1) -> Path:
+    """Write `obj` as strict JSON (see the module docstring); returns the path."""
+    path = Path(path)
+    if path.parent != Path(""):
+        path.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(to_jsonable(obj), indent=indent, allow_nan=False)
+    return atomic_write(path, (text + "\n").encode())
