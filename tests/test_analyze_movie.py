@@ -81,6 +81,13 @@ def run_dir(tmp_path_factory) -> Path:
     return out
 
 
+def strict_json(path: Path):
+    """Parse as other tools do: NaN and Infinity are errors, not numbers."""
+    def refuse(name):
+        raise ValueError(f"{path} holds {name}")
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
 # ---- analyze ---------------------------------------------------------------------
 
 
@@ -98,8 +105,9 @@ def test_analyze_recovers_z_and_k0(store: Path) -> None:
         assert row["frac_grew"] == 1.0
         assert abs(row["z"] - Z[g]) < 0.15, row
         assert 2.0 < row["k0"] < 7.0
-        for name in ("k0_se", "z_se", "std_log10_k0", "runs_k0_mean"):
+        for name in ("k0_err", "z_err", "std_log10_k0", "k0_mean_fit", "z_mean_fit_se"):
             assert math.isfinite(row[name]), name
+        assert row["three_piece"]["z"] == pytest.approx(Z[g], abs=0.15)
         # per-run fits recover each seed's own onset
         for run in row["runs"]:
             if run["complete"]:
@@ -109,9 +117,9 @@ def test_analyze_recovers_z_and_k0(store: Path) -> None:
     (gf,) = res["gamma_fits"]
     assert gf["gammas"] == list(GAMMAS)
     assert gf["z_fit"]["slope"] > 0 and gf["z_fit"]["n"] == 2
-    assert math.isnan(gf["z_fit"]["slope_err"])  # two points: exact line
-    assert "gamma_c" in gf and "dex" in gf["gamma_c_criterion"]
-    written = json.loads((store / "analysis.json").read_text())
+    assert gf["z_fit"]["slope_err"] is None  # two points: exact line, no error
+    assert gf["gamma_c"] is None and "4 gammas" in gf["gamma_c_model"]
+    written = strict_json(store / "analysis.json")
     assert Path(res["json"]) == store / "analysis.json"
     assert written["n_missing"] == 1 and len(written["rows"]) == 2
     assert written["rows"][1]["z"] == pytest.approx(hi["z"])
@@ -218,7 +226,8 @@ def test_per_run_movies(store: Path) -> None:
 def test_run_directory(run_dir: Path) -> None:
     res = analyze(run_dir, n_boot=2)
     assert res["kind"] == "run" and res["k_last"] == 2 and res["complete"]
-    assert math.isnan(res["fit"]["z"]) and "need at least" in res["error"]  # 2 shakes: no fit
+    assert res["fit"]["z"] is None and "need at least" in res["error"]  # 2 shakes: no fit
+    strict_json(run_dir / "analysis.json")
     assert (run_dir / "analysis.json").is_file()
     paths, _ = make_movies(run_dir)
     assert paths == [run_dir / "movies" / "run.mp4"]

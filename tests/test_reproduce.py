@@ -14,7 +14,14 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ["fig1_morphology", "fig2_depinning", "fig3_coarsening", "fig4_growth_exponent",
-           "fig5_onset", "fig6_predictability"]
+           "fig5_onset", "fig6_predictability", "fig7_onset_distribution"]
+
+
+def strict_json(path: Path):
+    """Parse as other tools do: NaN and Infinity are errors, not numbers."""
+    def refuse(name):
+        raise ValueError(f"{path} holds {name}")
+    return json.loads(path.read_text(), parse_constant=refuse)
 
 
 @pytest.fixture(scope="module")
@@ -35,28 +42,35 @@ def test_six_figures(quick):
         assert img.std() > 5, f"{name} looks blank"
 
 
-def test_report_numbers_are_finite(quick):
-    rep = json.loads((quick / "report.json").read_text())
+def test_report_numbers_are_defined_and_strict_json(quick):
+    rep = strict_json(quick / "report.json")
     res = rep["results"]
     assert rep["version"] and all(v >= 0 for v in rep["wall_s"].values())
+    assert "growth" in rep["definitions"]["analysis"]
     for row in res["depinning"]["rows"]:
-        assert math.isfinite(row["gamma0"]) and row["gamma0"] > 0
-        assert math.isfinite(row["gamma0_err"])
+        assert row["gamma0"] > 0 and row["gamma0_se"] >= 0
+        assert row["gamma0_first_site"] < row["gamma0_mean_field"]
     assert math.isfinite(res["depinning"]["slope_fit"]["slope"])
     c = res["coarsening"]
-    grown = [g for g in c["gammas"] if math.isfinite(c["fits"][f"{g:g}"]["z"])]
+    assert [int(L) for L in c["by_L"]] == [16, 24] and c["study_L"] == 24
+    st = c["by_L"]["24"]["all"]
+    grown = [r for r in st["rows"] if r["z"]["median"] is not None]
     assert grown, "no gamma grew at all"
-    for g in grown:
-        f = c["fits"][f"{g:g}"]
-        assert f["z"] > 0 and math.isfinite(f["z_se"]) and f["k0"] >= 1
-    assert math.isfinite(c["z_fit"]["slope"]) and math.isfinite(c["z_fit"]["intercept"])
+    for r in grown:
+        assert r["z"]["median"] > 0 and r["k0"]["median"] >= 1
+        assert r["z"]["iqr"][0] <= r["z"]["median"] <= r["z"]["iqr"][1]
+    fs = c["finite_size"]
+    assert fs["Ls"] == [16, 24] and fs["gas_hops_below_half_L"]["6"]["smallest_L"] is None
+    o = res["onset"]
+    assert len(o["rows"]) == 4 and all(len(r["k0_runs"]) == 4 for r in o["rows"])
+    assert (o["change"] is None) == (o["change_error"] is not None)
     md = (quick / "report.md").read_text()
-    assert "gamma_0" in md and "z(gamma)" in md
+    assert "gamma_0" in md and "z(gamma)" in md and "Finite size" in md
 
 
 def test_rerun_resumes_without_recomputing(quick):
     """A second reproduce finds every run complete in its stores and only refits."""
-    store = quick / "stores" / "coarsening.zarr"
+    store = quick / "stores" / "coarsening_L24.zarr"
     before = {p: p.stat().st_mtime_ns for p in store.rglob("*") if p.is_file()}
     r = subprocess.run([sys.executable, "-m", "tiheap", "reproduce", "--quick", "--out",
                         str(quick), "--workers", "1"], capture_output=True, text=True,

@@ -132,7 +132,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "Dask, fit them, and write fig1..fig6 and report.md/json. Resumable: "
                         "rerunning skips completed runs.")
     rp.add_argument("--quick", action="store_true",
-                    help="a reduced version (small L, few seeds and shakes) for CI")
+                    help="a reduced version (small L, few seeds and shakes) for CI; the "
+                    "same as --preset quick")
+    rp.add_argument("--preset", choices=("quick", "study"), default=None,
+                    help="sizes: 'study' (the default: the finite-size study's L = 64..512, "
+                    "about an hour and a half on 2 cores) or 'quick'")
     rp.add_argument("--out", type=Path, default=Path("reproduce"), help="output directory")
     rp.add_argument("--workers", type=_number(int), default=None,
                     help="workers of the embedded local cluster (default: one per core)")
@@ -255,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "reproduce":
             from .experiments.reproduce import reproduce
 
-            rep = reproduce(args.out, quick=args.quick, workers=args.workers,
+            rep = reproduce(args.out, quick=args.quick, preset=args.preset, workers=args.workers,
                             scheduler=args.scheduler, progress=sys.stderr.isatty())
             print(f"tiheap reproduce ({rep.results['mode']}): figures and report in "
                   f"{args.out}/ ({sum(rep.wall_s.values()):.0f} s)")

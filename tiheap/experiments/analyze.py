@@ -2,117 +2,83 @@
 
 Pure NumPy on top of `tiheap.sweep.dataset.open_sweep` and `tiheap.analysis`;
 importing this module or calling `analyze` never imports Taichi,
-tiheap.simulation, tiheap.state or tiheap.kernels.
-
-Definitions (the same as `tiheap.experiments.reproduce`, which imports
-`gamma_trends` from here):
-
-* A *combination* is one value of every sweep axis except ``seed``; its runs
-  are the seeds. Only complete runs are fitted, over the shakes k at which
-  every one of them has a finite V; missing, incomplete or damaged runs are
-  counted (``n_missing``) and listed, never fitted (``damaged_runs`` says
-  what is wrong with each damaged one).
-* Ensemble stage fit (`tiheap.analysis.ensemble_fit`): the piecewise-linear
-  fit of the seed-mean of ln V on ln k (k >= 1; flat, V ~ k^z, flat) gives
-  k0, z and ks; ``*_se`` are bootstrap standard errors over seeds (``n_boot``
-  resamples, NumPy ``default_rng(seed)``); ``frac_grew`` is the fraction of
-  runs whose own fit grew (fitted rise of ln V >= ln 1.5), ``frac_grew_se``
-  its binomial standard error. Undefined values (no growth, no saturation;
-  every error of a combination with a single complete run) are NaN.
-* Spread of the onset (`tiheap.analysis.predictability.onset_spread`):
-  ``std_log10_k0`` is the sample standard deviation (ddof = 1) of log10 k0
-  over the runs that grew (NaN with fewer than two); also its IQR and median.
-* Across gamma, when gamma is an axis with at least two values, for each
-  combination of the other non-seed axes: ``z_fit`` is the least-squares
-  line z = intercept + slope * gamma over the gammas whose ensemble z is
-  defined; ``log10k0_fit`` the line log10 k0 = intercept + slope * log10
-  gamma; both with standard errors and R^2 (`tiheap.analysis.linear_fit`;
-  NaN with fewer than two points). ``gamma_c`` is the smallest gamma above
-  which std_log10_k0 stays above `SPREAD_THRESHOLD` dex at every larger
-  sampled gamma, interpolated linearly (`critical_gamma`); NaN when the data
-  do not bracket it.
-* A single run directory: `fit_stages` of its V(k).
+tiheap.simulation, tiheap.state or tiheap.kernels. `DEFINITIONS` (written
+into analysis.json) states what every number means.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
 
-from ..analysis import StageFit, ensemble_fit, fit_stages, linear_fit
-from ..analysis.predictability import OnsetSpread, critical_gamma, onset_spread
+from ..analysis import ensemble_fit, fit_growth, fit_stages, gamma_trends, growth_ensemble
+from ..analysis.ensemble import EnsembleFit
+from ..analysis.growth import GROWTH_QUANTITIES
+from ..analysis.predictability import ONSET_CHANGE_DEFINITION, onset_change, onset_spread
 from ..errors import UserError
-from .reproduce import SPREAD_THRESHOLD, _finite, _jsonable
+from ..output.jsonio import to_jsonable, write_json
 
-__all__ = ["SPREAD_THRESHOLD", "analyze", "analyze_command", "format_table", "gamma_trends"]
+__all__ = ["DEFINITIONS", "analyze", "analyze_command", "format_table"]
 
-#: The definitions paragraph of this docstring (also written into analysis.json).
-_DEFINITIONS = (__doc__ or "").partition("`gamma_trends` from here):")[2].strip()
+DEFINITIONS = """\
+* A combination is one value of every sweep axis except seed; its runs are
+  the seeds. Only complete runs are fitted, over the shakes at which every one
+  of them has a finite V; missing, incomplete or damaged runs are counted
+  (n_missing) and listed, never fitted.
+* Growth stage (tiheap.analysis.growth.fit_growth): a continuous
+  piecewise-linear fit of ln V on ln k (k >= 1, points weighted by their
+  share of the ln k axis) with a flat early stage, a growth piece V ~ k^z, and
+  optionally a slower crossover piece and a flat saturated piece, the number
+  of pieces chosen by BIC (margin 6). k0: onset; z: growth exponent; k1: end
+  of the fast growth (null when the growth lasts to K); ks: saturation.
+* Per combination: k0, z, k1, ks are the medians over runs of each run's own
+  fit (the typical run), with <q>_err half the 68% bootstrap interval of the
+  median, <q>_iqr the interquartile range over runs, <q>_n the runs where it
+  is defined; <q>_mean_fit (+- <q>_mean_fit_se) is the fit of the mean of
+  ln V over runs. frac_grew: fraction of runs whose fit rises by >= ln 1.5.
+* three_piece: the earlier three-piece fit (tiheap.analysis.stages: flat,
+  power law, flat) of the mean of ln V, kept for comparison; its z averages
+  the fast growth with the slow merging after it and so depends on K.
+* Onset spread: std_log10_k0 and iqr_log10_k0 over the runs that grew.
+* Across gamma (gamma an axis with >= 2 values): z_fit, the least-squares
+  line z = intercept + slope * gamma of the per-run medians of z;
+  log10k0_fit, log10 k0 = intercept + slope * log10 gamma (median k0).
+* gamma_c, with at least 4 gammas: """ + ONSET_CHANGE_DEFINITION + """\
+* Undefined values are null.
+"""
+
 #: Axis whose values are the members of one ensemble.
 SEED_AXIS = "seed"
 #: Default number of bootstrap resamples over seeds.
 DEFAULT_N_BOOT = 200
+#: Resamples for the (refitted) fit of the ensemble mean.
+DEFAULT_N_BOOT_MEAN = 40
+#: The one-line gamma_c criterion (the whole one is in DEFINITIONS).
+GAMMA_C_CRITERION = ("change point of the IQR of log10 k0 across runs against gamma "
+                     "(hinge vs line vs constant, BIC margin 6)")
 
-_NAN = math.nan
-_FIT_KEYS = ("k0", "log10_k0", "z", "ks")
-_LINE_KEYS = ("slope", "intercept", "slope_err", "intercept_err", "r2", "n")
 _SPREAD_KEYS = ("n_onset", "frac_no_onset", "median_log10_k0", "std_log10_k0", "iqr_log10_k0")
-
-
-def gamma_c_criterion(threshold: float = SPREAD_THRESHOLD) -> str:
-    """The sentence that states the gamma_c criterion (as in report.json)."""
-    return (f"smallest gamma above which std(log10 k0) across seeds stays > {threshold} dex "
-            f"(NaN: not reached in the gammas sampled)")
-
-
-def gamma_trends(gammas: Sequence[float], fits: Sequence[Mapping[str, Any]],
-                 spread_std: ArrayLike, threshold: float = SPREAD_THRESHOLD) -> dict[str, Any]:
-    """z(gamma), log10 k0 vs log10 gamma, and gamma_c from per-gamma ensemble fits.
-
-    gammas: the distinct gamma values; fits: one `ensemble_fit`-like mapping
-    per gamma (keys ``z`` and ``k0``, NaN or None where undefined);
-    spread_std: std(log10 k0) across seeds at each gamma (same order).
-
-    Returns ``z_fit`` (the `LinearFit` of z on gamma, as a dict) and
-    ``log10k0_fit`` (log10 k0 on log10 gamma), each only when at least two
-    gammas have the value defined, ``gamma_c`` (`critical_gamma` of the spread
-    with `threshold`, NaN when not bracketed) and ``gamma_c_criterion``.
-    """
-    g = [float(x) for x in gammas]
-    if len(fits) != len(g):
-        raise ValueError("one fit per gamma is needed")
-    res: dict[str, Any] = {}
-    zg = [(a, float(f["z"])) for a, f in zip(g, fits, strict=True) if _finite(f.get("z"))]
-    if len(zg) >= 2:
-        res["z_fit"] = _jsonable(linear_fit(np.array([a for a, _ in zg]),
-                                            np.array([b for _, b in zg])))
-    kg = [(a, float(f["k0"])) for a, f in zip(g, fits, strict=True) if _finite(f.get("k0"))]
-    if len(kg) >= 2:
-        res["log10k0_fit"] = _jsonable(linear_fit(np.log10([a for a, _ in kg]),
-                                                  np.log10([b for _, b in kg])))
-    std = np.asarray(spread_std, dtype=np.float64)
-    res["gamma_c"] = float(critical_gamma(np.array(g, dtype=np.float64), std, threshold))
-    res["gamma_c_criterion"] = gamma_c_criterion(threshold)
-    return res
 
 
 # ---- helpers --------------------------------------------------------------------
 
 
 def _num(v: Any) -> float:
-    """A float, NaN for None or anything not a finite-or-infinite number."""
+    """A float, NaN for None or anything not a number (for printing only)."""
     if v is None or isinstance(v, bool):
-        return _NAN
+        return math.nan
     try:
         return float(v)
     except (TypeError, ValueError):
-        return _NAN
+        return math.nan
+
+
+def _finite(v: Any) -> bool:
+    return math.isfinite(_num(v))
 
 
 def _scalar(v: Any) -> Any:
@@ -120,33 +86,42 @@ def _scalar(v: Any) -> Any:
     return v.item() if isinstance(v, np.generic) else v
 
 
-def _nan_line() -> dict[str, float]:
-    return {k: (0 if k == "n" else _NAN) for k in _LINE_KEYS}
-
-
-def _stage_dict(f: StageFit | None) -> dict[str, Any]:
-    """A StageFit as a flat dict, NaN where undefined."""
+def _fit_dict(f: Any) -> dict[str, Any]:
+    """A GrowthFit or StageFit as a flat dict, None where undefined."""
     if f is None:
-        return {"k0": _NAN, "log10_k0": _NAN, "z": _NAN, "ks": _NAN, "grew": False,
-                "saturated": False, "logV0": _NAN, "logVs": _NAN, "rss": _NAN, "n_points": 0}
-    k0 = _num(f.k0)
-    return {"k0": k0, "log10_k0": math.log10(k0) if k0 > 0 else _NAN, "z": _num(f.z),
-            "ks": _num(f.ks), "grew": bool(f.grew), "saturated": bool(f.saturated),
-            "logV0": float(f.logV0), "logVs": float(f.logVs), "rss": float(f.rss),
-            "n_points": int(f.n_points)}
+        return {"k0": None, "log10_k0": None, "z": None, "k1": None, "ks": None,
+                "grew": False, "model": None}
+    k0 = f.k0 if f.grew else None
+    d = {"k0": k0, "log10_k0": math.log10(k0) if k0 else None, "z": f.z,
+         "ks": f.ks, "grew": bool(f.grew), "logV0": float(f.logV0),
+         "logVs": float(f.logVs), "n_points": int(f.n_points)}
+    if hasattr(f, "k1"):
+        d.update(k1=f.k1, z_cross=f.z_cross, model=f.model)
+    else:
+        d.update(saturated=bool(f.saturated))
+    return d
+
+
+def _estimates(fit: EnsembleFit, names: Sequence[str]) -> dict[str, Any]:
+    row: dict[str, Any] = {}
+    for q in names:
+        e = fit[q]
+        row.update({q: e.median, f"{q}_err": e.median_err, f"{q}_iqr": e.iqr,
+                    f"{q}_n": e.n_defined, f"{q}_mean_fit": e.mean_fit,
+                    f"{q}_mean_fit_se": e.mean_fit_se})
+    return row
 
 
 def _empty_row(coords: dict[str, Any]) -> dict[str, Any]:
     row: dict[str, Any] = {"coords": coords, "n_runs": 0, "n_complete": 0, "n_missing": 0,
-                           "missing_runs": [], "n_k": 0, "error": None}
-    for name in _FIT_KEYS:
-        row[name] = _NAN
-        row[f"{name}_se"] = _NAN
-        row[f"runs_{name}_mean"] = _NAN
-        row[f"runs_{name}_sem"] = _NAN
-    row.update(frac_grew=_NAN, frac_grew_se=_NAN, saturated=False, grew=False)
-    row.update({k: (0 if k == "n_onset" else _NAN) for k in _SPREAD_KEYS})
+                           "missing_runs": [], "n_k": 0, "error": None, "frac_grew": None,
+                           "frac_grew_se": None, "model": None, "three_piece": None}
+    for q in GROWTH_QUANTITIES:
+        row.update({q: None, f"{q}_err": None, f"{q}_iqr": None, f"{q}_n": 0,
+                    f"{q}_mean_fit": None, f"{q}_mean_fit_se": None})
+    row.update({k: (0 if k == "n_onset" else None) for k in _SPREAD_KEYS})
     row["runs"] = []
+    row["_k0_runs"] = []
     return row
 
 
@@ -156,7 +131,7 @@ def _empty_row(coords: dict[str, Any]) -> dict[str, Any]:
 def _fit_combination(k: np.ndarray, V: np.ndarray, complete: np.ndarray, run_ids: np.ndarray,
                      seeds: Sequence[Any], coords: dict[str, Any], n_boot: int,
                      seed: int) -> dict[str, Any]:
-    """The ensemble fit and onset spread of one combination's runs (V: (n_seed, n_k))."""
+    """The growth-stage ensemble of one combination's runs (V: (n_seed, n_k))."""
     row = _empty_row(coords)
     listed = run_ids != ""
     row["n_runs"] = int(listed.sum())
@@ -175,27 +150,26 @@ def _fit_combination(k: np.ndarray, V: np.ndarray, complete: np.ndarray, run_ids
     cols = np.all(np.isfinite(Vu), axis=0)
     kk, Vu = k[cols], Vu[:, cols]
     row["n_k"] = int(kk.size)
+    n_mean = min(n_boot, DEFAULT_N_BOOT_MEAN)
     try:
-        fit = ensemble_fit(kk, Vu, n_boot=n_boot, seed=seed)
+        fit = growth_ensemble(kk, Vu, n_boot=n_boot, n_boot_mean=n_mean, seed=seed)
+        three = ensemble_fit(kk, Vu, n_boot=n_mean, seed=seed)
     except ValueError as e:  # too few shakes, V <= 0, ...
         row["error"] = str(e)
         return row
-    for name in _FIT_KEYS:
-        row[name] = float(fit[name])
-        row[f"{name}_se"] = float(fit[f"{name}_se"])
-        row[f"runs_{name}_mean"] = float(fit[f"runs_{name}_mean"])
-        row[f"runs_{name}_sem"] = float(fit[f"runs_{name}_sem"])
-    row["frac_grew"] = float(fit["frac_grew"])
-    row["frac_grew_se"] = float(fit["frac_grew_se"])
-    if use.size < 2:  # resampling one run always gives it back: no error estimate
-        for key in [f"{name}_se" for name in _FIT_KEYS] + ["frac_grew_se"]:
-            row[key] = _NAN
-    row["grew"] = bool(fit["fit"].grew)
-    row["saturated"] = bool(fit["fit"].saturated)
-    spread: OnsetSpread = onset_spread(list(fit["runs"]))
+    row.update(_estimates(fit, GROWTH_QUANTITIES))
+    row["frac_grew"] = fit.frac_grew
+    # Resampling one run always gives it back: no error estimate.
+    row["frac_grew_se"] = fit.frac_grew_se if use.size >= 2 else None
+    row["model"] = fit.fit.model
+    row["three_piece"] = {q: three[q].mean_fit for q in ("k0", "z", "ks")}
+    row["three_piece"].update({f"{q}_se": three[q].mean_fit_se for q in ("k0", "z", "ks")})
+    row["_k0_runs"] = [f.k0 if f.grew else None for f in fit.runs]
+    row["_K"] = float(kk[-1])
+    spread = onset_spread(row["_k0_runs"])
     row.update({name: getattr(spread, name) for name in _SPREAD_KEYS})
-    for i, f in zip(use.tolist(), fit["runs"], strict=True):
-        runs_out[i].update(_stage_dict(f))
+    for i, f in zip(use.tolist(), fit.runs, strict=True):
+        runs_out[i].update(_fit_dict(f))
     return row
 
 
@@ -209,7 +183,7 @@ def _analyze_sweep(ds: Any, n_boot: int, seed: int) -> dict[str, Any]:
         V = np.asarray(ds["V"].transpose(*dims, "k").values, dtype=np.float64)
         k = np.asarray(ds["k"].values, dtype=np.float64)
     else:  # no complete run at all: no series in the Dataset
-        V = np.full(run_ids.shape + (0,), _NAN)
+        V = np.full(run_ids.shape + (0,), math.nan)
         k = np.zeros(0)
     # Put the seed axis last so each combination is one (n_seed, n_k) block.
     if SEED_AXIS in dims:
@@ -234,8 +208,7 @@ def _analyze_sweep(ds: Any, n_boot: int, seed: int) -> dict[str, Any]:
         "kind": "sweep", "source": str(ds.attrs.get("store", "")), "axes": axes,
         "group_axes": group_axes, "seed_axis": SEED_AXIS if SEED_AXIS in dims else None,
         "n_runs": int(listed.sum()), "n_complete": int((complete & listed).sum()),
-        "n_boot": n_boot, "boot_seed": seed, "spread_threshold": SPREAD_THRESHOLD,
-        "rows": rows, "gamma_fits": [],
+        "n_boot": n_boot, "boot_seed": seed, "rows": rows, "gamma_fits": [],
     }
     res["n_missing"] = res["n_runs"] - res["n_complete"]
     res["missing_runs"] = [r for row in rows for r in row["missing_runs"]]
@@ -248,12 +221,16 @@ def _analyze_sweep(ds: Any, n_boot: int, seed: int) -> dict[str, Any]:
     else:
         res["damaged_runs"] = {}
     if "gamma" in group_axes and len(axes["gamma"]) >= 2:
-        res["gamma_fits"] = _gamma_fits(rows, group_axes, axes)
+        res["gamma_fits"] = _gamma_fits(rows, group_axes, axes, n_boot, seed)
+    for row in rows:
+        del row["_k0_runs"]
+        row.pop("_K", None)
     return res
 
 
-def _gamma_fits(rows: list[dict], group_axes: list[str], axes: dict) -> list[dict[str, Any]]:
-    """gamma_trends for each combination of the non-seed axes other than gamma."""
+def _gamma_fits(rows: list[dict], group_axes: list[str], axes: dict, n_boot: int,
+                seed: int) -> list[dict[str, Any]]:
+    """Trends and gamma_c for each combination of the non-seed axes other than gamma."""
     others = [d for d in group_axes if d != "gamma"]
     out = []
     for cell in np.ndindex(*(len(axes[d]) for d in others)):
@@ -261,11 +238,24 @@ def _gamma_fits(rows: list[dict], group_axes: list[str], axes: dict) -> list[dic
         sel = sorted((r for r in rows if all(r["coords"][d] == v for d, v in fixed.items())),
                      key=lambda r: float(r["coords"]["gamma"]))
         gammas = [float(r["coords"]["gamma"]) for r in sel]
-        tr = gamma_trends(gammas, sel, [r["std_log10_k0"] for r in sel])
-        out.append({"coords": fixed, "gammas": gammas,
-                    "z_fit": tr.get("z_fit", _nan_line()),
-                    "log10k0_fit": tr.get("log10k0_fit", _nan_line()),
-                    "gamma_c": tr["gamma_c"], "gamma_c_criterion": tr["gamma_c_criterion"]})
+        entry: dict[str, Any] = {"coords": fixed, "gammas": gammas,
+                                 **gamma_trends(gammas, [r["z"] for r in sel],
+                                                [r["k0"] for r in sel]),
+                                 "gamma_c": None, "gamma_c_ci68": None, "gamma_c_model": None,
+                                 "gamma_c_criterion": GAMMA_C_CRITERION, "onset": None}
+        usable = [r for r in sel if r["error"] is None and len(r["_k0_runs"]) >= 2]
+        if len(usable) >= 4:
+            try:
+                oc = onset_change([float(r["coords"]["gamma"]) for r in usable],
+                                  [r["_k0_runs"] for r in usable], max(r["_K"] for r in usable),
+                                  n_boot=n_boot, seed=seed)
+                entry.update(gamma_c=oc.gamma_c, gamma_c_ci68=oc.gamma_c_ci68,
+                             gamma_c_model=oc.model, onset=to_jsonable(oc))
+            except ValueError as e:
+                entry["gamma_c_model"] = f"no change-point fit: {e}"
+        else:
+            entry["gamma_c_model"] = "not fitted: needs at least 4 gammas with 2 or more runs"
+        out.append(entry)
     return out
 
 
@@ -275,7 +265,7 @@ def _gamma_fits(rows: list[dict], group_axes: list[str], axes: dict) -> list[dic
 def _analyze_run(ds: Any) -> dict[str, Any]:
     attrs = dict(ds.attrs)
     k = np.asarray(ds["k"].values, dtype=np.float64)
-    V = np.asarray(ds["V"].values, dtype=np.float64) if "V" in ds else np.full(k.shape, _NAN)
+    V = np.asarray(ds["V"].values, dtype=np.float64) if "V" in ds else np.full(k.shape, math.nan)
     params = {name: _scalar(attrs[name]) for name in ("L", "gamma", "nbar", "delta", "seed",
                                                       "shakes", "xi") if name in attrs}
     shakes = attrs.get("shakes")
@@ -286,14 +276,16 @@ def _analyze_run(ds: Any) -> dict[str, Any]:
                            "n_missing_shakes": max(0, int(shakes) - k_last) if shakes else 0,
                            "error": None}
     ok = np.isfinite(V)
-    res["V0"] = float(V[0]) if k.size and k[0] == 0 else _NAN
-    res["V_last"] = float(V[ok][-1]) if ok.any() else _NAN
+    res["V0"] = float(V[0]) if k.size and k[0] == 0 else None
+    res["V_last"] = float(V[ok][-1]) if ok.any() else None
+    fit = three = None
     try:
-        fit: StageFit | None = fit_stages(k[ok], V[ok])
+        fit = fit_growth(k[ok], V[ok])
+        three = fit_stages(k[ok], V[ok])
     except ValueError as e:
         res["error"] = str(e)
-        fit = None
-    res["fit"] = _stage_dict(fit)
+    res["fit"] = _fit_dict(fit)
+    res["three_piece"] = _fit_dict(three)
     return res
 
 
@@ -304,9 +296,9 @@ def analyze(path: str | Path, *, n_boot: int = DEFAULT_N_BOOT, seed: int = 0,
             json_path: str | Path | None = None, write: bool = True) -> dict[str, Any]:
     """Fit a sweep store (per combination, and across gamma) or one run directory.
 
-    Returns the results as a dict (definitions in the module docstring; NaN
-    where undefined). With `write` (default) they are also written as JSON to
-    `json_path`, by default ``analysis.json`` inside the store or run
+    Returns the results as a dict (definitions in `DEFINITIONS`; None where
+    undefined). With `write` (default) they are also written as strict JSON
+    to `json_path`, by default ``analysis.json`` inside the store or run
     directory; the path written is under the key ``json``. A path that is
     neither a store nor a run directory is a UserError.
     """
@@ -318,7 +310,8 @@ def analyze(path: str | Path, *, n_boot: int = DEFAULT_N_BOOT, seed: int = 0,
     ds = open_sweep(path)
     res = _analyze_run(ds) if "sweep_axes" not in ds.attrs else _analyze_sweep(ds, n_boot, seed)
     res["source"] = str(path)
-    res["definitions"] = _DEFINITIONS
+    res["definitions"] = DEFINITIONS
+    res = to_jsonable(res)
     if write:
         out = Path(json_path) if json_path is not None else path / "analysis.json"
         res["json"] = str(out)
@@ -326,28 +319,20 @@ def analyze(path: str | Path, *, n_boot: int = DEFAULT_N_BOOT, seed: int = 0,
     return res
 
 
-def write_json(res: Mapping[str, Any], path: str | Path) -> Path:
-    """Write `res` as JSON (NaN written as NaN, as in report.json); returns the path."""
-    path = Path(path)
-    if path.parent != Path(""):
-        path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_jsonable(dict(res)), indent=1, allow_nan=True))
-    tmp.replace(path)
-    return path
-
-
 def _cell(v: Any, width: int, digits: int = 4) -> str:
-    """A number right-aligned in `width` characters; 'nan' where undefined."""
+    """A number right-aligned in `width` characters; '-' where undefined."""
     if isinstance(v, str):
         return f"{v:>{width}}"
     x = _num(v)
     if not math.isfinite(x):
-        return f"{'nan':>{width}}"
+        return f"{'-':>{width}}"
     return f"{x:>{width}.{digits}g}"
 
 
-def _line_text(name: str, lf: Mapping[str, Any], x: str) -> str:
+def _line_text(name: str, lf: Mapping[str, Any] | None, x: str) -> str:
+    if lf is None:
+        return f"  {name}: fewer than two gammas with a value"
+
     def pm(a: Any, b: Any) -> str:
         s = f"{_num(a):.4g}"
         return s + (f" +- {_num(b):.2g}" if _finite(b) else "")
@@ -365,11 +350,13 @@ def format_table(res: Mapping[str, Any]) -> str:
         f = res["fit"]
         lines.append(f"run {res['source']}: " + ", ".join(f"{k} = {v:g}" if isinstance(
             v, int | float) else f"{k} = {v}" for k, v in p.items()))
-        head = ["k_last", "V0", "V_last", "k0", "z", "ks", "grew", "saturated"]
+        head = ["k_last", "V0", "V_last", "k0", "z", "k1", "ks", "grew"]
         lines.append(" ".join(f"{h:>10}" for h in head))
-        vals = [res["k_last"], res["V0"], res["V_last"], f["k0"], f["z"], f["ks"],
-                "yes" if f["grew"] else "no", "yes" if f["saturated"] else "no"]
+        vals = [res["k_last"], res["V0"], res["V_last"], f["k0"], f["z"], f["k1"], f["ks"],
+                "yes" if f["grew"] else "no"]
         lines.append(" ".join(_cell(v, 10) for v in vals))
+        if f.get("model"):
+            lines.append(f"stages: flat + {f['model']}")
         if not res["complete"]:
             lines.append(f"incomplete run: {res['n_missing_shakes']} of "
                          f"{p.get('shakes', '?')} shakes missing")
@@ -379,21 +366,22 @@ def format_table(res: Mapping[str, Any]) -> str:
 
     gax = list(res["group_axes"])
     lines.append(f"sweep {res['source']}: {res['n_complete']} of {res['n_runs']} runs "
-                 f"complete, ensemble fits over {res['seed_axis'] or 'runs'} "
-                 f"({res['n_boot']} bootstrap resamples)")
+                 f"complete; medians over {res['seed_axis'] or 'runs'} of each run's "
+                 f"growth-stage fit, +- from {res['n_boot']} bootstrap resamples")
     widths = [max(8, len(a)) for a in gax]
     head = [f"{a:>{w}}" for a, w in zip(gax, widths, strict=True)]
-    cols = [("runs", 6), ("k0", 9), ("+-", 8), ("z", 8), ("+-", 8), ("ks", 9), ("+-", 8),
-            ("grew", 6), ("sd_lgk0", 8)]
+    cols = [("runs", 6), ("k0", 8), ("+-", 7), ("z", 7), ("+-", 7), ("k1", 8), ("ks", 8),
+            ("grew", 6), ("iqr_lgk0", 8), ("z_3piece", 8)]
     head += [f"{c:>{w}}" for c, w in cols]
     lines.append(" ".join(head))
     lines.append("-" * len(lines[-1]))
     for row in res["rows"]:
         parts = [_cell(row["coords"][a], w) for a, w in zip(gax, widths, strict=True)]
         parts.append(f"{row['n_complete']}/{row['n_runs']}".rjust(6))
-        for (name, w), v in zip(cols[1:], (row["k0"], row["k0_se"], row["z"], row["z_se"],
-                                           row["ks"], row["ks_se"], row["frac_grew"],
-                                           row["std_log10_k0"]), strict=True):
+        three = row.get("three_piece") or {}
+        vals = (row["k0"], row["k0_err"], row["z"], row["z_err"], row["k1"], row["ks"],
+                row["frac_grew"], row["iqr_log10_k0"], three.get("z"))
+        for (name, w), v in zip(cols[1:], vals, strict=True):
             parts.append(_cell(v, w, 3 if name in ("+-", "grew") else 4))
         text = " ".join(parts)
         if row.get("error"):
@@ -405,8 +393,12 @@ def format_table(res: Mapping[str, Any]) -> str:
         lines.append("across gamma" + (f" at {where}" if where else "") + ":")
         lines.append(_line_text("z", gf["z_fit"], "gamma"))
         lines.append(_line_text("log10 k0", gf["log10k0_fit"], "log10 gamma"))
-        gc = gf["gamma_c"]
-        lines.append(f"  gamma_c = {gc:.4g}" if math.isfinite(gc) else "  gamma_c = nan")
+        gc, ci = gf["gamma_c"], gf.get("gamma_c_ci68")
+        if gc is not None:
+            span = f" (68%: {ci[0]:.4g} - {ci[1]:.4g})" if ci else ""
+            lines.append(f"  gamma_c = {gc:.4g}{span}")
+        else:
+            lines.append(f"  gamma_c: none ({gf['gamma_c_model']})")
         lines.append(f"    ({gf['gamma_c_criterion']})")
     if res["n_missing"]:
         lines.append("")
@@ -440,4 +432,3 @@ def analyze_command(path: str | Path, json_path: str | Path | None = None,
     print(format_table(res))
     print(f"\nresults in {res['json']}")
     return 0
-

@@ -30,8 +30,9 @@ def draw_all(out: Path, report) -> list[Path]:
         paths.append(fig2_depinning(out, r["depinning"]))
     if "coarsening" in r:
         c = r["coarsening"]
-        paths += [fig3_coarsening(out, c), fig4_growth_exponent(out, c), fig5_onset(out, c),
-                  fig6_predictability(out, c)]
+        paths += [fig3_coarsening(out, c), fig4_growth_exponent(out, c), fig5_onset(out, c)]
+    if "onset" in r:
+        paths += [fig6_predictability(out, r["onset"]), fig7_onset_distribution(out, r["onset"])]
     return paths
 
 
@@ -60,114 +61,154 @@ def fig1_morphology(out: Path, m: dict) -> Path:
 
 def fig2_depinning(out: Path, d: dict) -> Path:
     plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.8, 4.4))
+    rows = [r for r in d["rows"] if r["gamma0"] is not None]
+    nb = np.array([r["nbar"] for r in rows])
+    for r in rows:
+        per = [p["gamma0"] for p in r["per_seed"] if p["found"]]
+        ax.plot([r["nbar"]] * len(per), per, ".", color="0.6", ms=3)
+    ax.errorbar(nb, [r["gamma0"] for r in rows], yerr=[r["gamma0_se"] or 0 for r in rows],
+                fmt="o", capsize=3, label=f"measured (L = {d['L']}, K = {d['shakes']}, mean "
+                f"of {d['seeds']} seeds; dots: seeds)")
+    x = np.geomspace(min(r["nbar"] for r in d["rows"]), max(r["nbar"] for r in d["rows"]), 100)
     from ..analysis import mean_field_gamma0
 
-    rows = d["rows"]
-    nb = np.array([r["nbar"] for r in rows])
-    g0 = np.array([r["gamma0"] for r in rows], float)
-    err = np.array([r.get("gamma0_err", math.nan) for r in rows], float)
-    fig, ax = plt.subplots(figsize=(5.5, 4.2), layout="constrained")
-    xs = np.linspace(0.9 * nb.min(), 1.1 * nb.max(), 200)
-    ax.plot(xs, mean_field_gamma0(xs), "k--", label="mean field sqrt(1/xi)(nbar^2+n1sq)/n0sq")
-    ax.errorbar(nb, g0, yerr=err, fmt="o", capsize=3, label="measured (bisection)")
-    ax.set(xlabel="nbar (grains)", ylabel="gamma_0", title="Depinning threshold")
-    ax.legend(loc="upper left", fontsize=8)
-    ok = np.isfinite(g0)
-    if ok.sum() >= 2:
-        ins = ax.inset_axes([0.58, 0.1, 0.38, 0.38])
-        ins.loglog(nb[ok], g0[ok], "o")
-        sf = d.get("slope_fit")
-        if sf:
-            x = np.array([nb[ok].min(), nb[ok].max()])
-            err = f"+-{sf['slope_err']:.2f}" if np.isfinite(sf["slope_err"]) else ""
-            ins.loglog(x, 10 ** (sf["intercept"] + sf["slope"] * np.log10(x)), "-",
-                       label=f"slope {sf['slope']:.2f}{err}")
-            ins.legend(fontsize=7)
-        ins.tick_params(labelsize=7)
+    ax.plot(x, mean_field_gamma0(x), "-", label="mean field, uniform layer")
+    ax.plot(x, mean_field_gamma0(0.9 * x), ":", label="mean field at the thinnest site, "
+            "nbar (1 - delta)")
+    sf = d.get("slope_fit")
+    title = "Depinning threshold"
+    if sf:
+        title += f": slope {sf['slope']:.2f} +- {sf['slope_err'] or 0:.2f} (mean field " \
+                 f"{d['slope_fit_mean_field']['slope']:.2f})"
+    ax.set(xscale="log", yscale="log", xlabel="nbar", ylabel="gamma_0", title=title)
+    ax.legend(fontsize=7)
     return _save(fig, out / "fig2_depinning.png")
-
-
-def _series(c: dict):
-    k = np.array(c["k"])
-    V = np.array(c["V"], float)  # (gamma, seed, k)
-    return k, V
 
 
 def fig3_coarsening(out: Path, c: dict) -> Path:
     plt = _plt()
-    k, V = _series(c)
+    st = c["by_L"][str(c["study_L"])]
+    k = np.array(st["k"])
+    V = np.array(st["V"], float)  # (gamma, seed, k)
     fig, ax = plt.subplots(figsize=(6, 4.5))
     use = k >= 1
-    for i, g in enumerate(c["gammas"]):
+    for i, g in enumerate(st["gammas"]):
         lv = np.log(V[i][:, use])
         mean = lv.mean(axis=0)
         se = lv.std(axis=0, ddof=1) / math.sqrt(lv.shape[0]) if lv.shape[0] > 1 else 0 * mean
-        ax.plot(k[use], np.exp(mean), label=f"gamma = {g:g}")
-        ax.fill_between(k[use], np.exp(mean - se), np.exp(mean + se), alpha=0.25)
+        (line,) = ax.plot(k[use], np.exp(mean), label=f"gamma = {g:g}")
+        ax.fill_between(k[use], np.exp(mean - se), np.exp(mean + se), alpha=0.25,
+                        color=line.get_color())
+        row = st["all"]["rows"][i]
+        for q, mk in (("k0", "v"), ("k1", "^")):
+            kq = row[q]["median"]
+            if kq is not None:
+                ax.plot([kq], [np.exp(np.interp(math.log(kq), np.log(k[use]), mean))], mk,
+                        color=line.get_color(), ms=6)
     ax.set(xscale="log", yscale="log", xlabel="shake k", ylabel="V = l^3",
-           title=f"Coarsening, L = {c['L']}, mean of {c['seeds']} runs (band: +-1 s.e.)")
+           title=f"Coarsening, L = {st['L']}, mean ln V of {st['seeds']} runs\n(band: +-1 "
+                 "s.e.; v: median onset k0, ^: median end of fast growth k1)")
     ax.legend(fontsize=8)
     return _save(fig, out / "fig3_coarsening.png")
 
 
+def _per_L(out: Path, c: dict, q: str, xmap, ymap, fit_key: str, name: str, **axes) -> Path:
+    """A quantity's per-gamma medians, one curve per L (same seeds at every L), and
+    the line fit at the study L over all its seeds."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.8, 4.4))
+    for L in sorted(int(a) for a in c["by_L"]):
+        e = c["by_L"][str(L)]
+        part = e["all"] if L == c["study_L"] else e["fs"]
+        g = np.array([r["gamma"] for r in part["rows"]])
+        y = np.array([np.nan if r[q]["median"] is None else r[q]["median"] for r in part["rows"]])
+        err = np.array([np.nan if r[q]["err"] is None else r[q]["err"] for r in part["rows"]])
+        lo = ymap(y) - ymap(np.maximum(y - err, 1e-12)) if ymap is np.log10 else err
+        hi = ymap(y + err) - ymap(y) if ymap is np.log10 else err
+        (line,) = ax.plot(xmap(g), ymap(y), "o-" if L == c["study_L"] else "o--", ms=4,
+                          label=f"L = {L} ({part['n_seeds']} seeds)")
+        ax.errorbar(xmap(g), ymap(y), yerr=[np.nan_to_num(lo), np.nan_to_num(hi)], fmt="none",
+                    capsize=2, color=line.get_color())
+    st = c["by_L"][str(c["study_L"])]["all"]
+    f = st.get(fit_key)
+    if f:
+        g = np.array([r["gamma"] for r in st["rows"]])
+        x = xmap(np.array([g.min(), g.max()]))
+        ax.plot(x, f["intercept"] + f["slope"] * x, "k:", lw=1,
+                label=f"fit at L = {c['study_L']}: slope {f['slope']:.3g} +- "
+                      f"{f['slope_err'] or 0:.2g}")
+    ax.set(**axes)
+    ax.legend(fontsize=7)
+    return _save(fig, out / f"{name}.png")
+
+
 def fig4_growth_exponent(out: Path, c: dict) -> Path:
-    zf = c.get("z_fit")
-    label = (f"z = {zf['slope']:.3f} gamma + {zf['intercept']:.2f} (R^2 {zf['r2']:.2f})"
-             if zf else "")
-    return _points_and_fit(out / "fig4_growth_exponent.png", c, "z", lambda g: g, zf, label,
-                           "z (ensemble fit)", xlabel="gamma",
-                           ylabel="growth exponent z (V ~ k^z)", title="Growth exponent")
+    return _per_L(out, c, "z", lambda g: g, lambda y: y, "z_fit", "fig4_growth_exponent",
+                  xlabel="gamma", ylabel="growth exponent z (V ~ k^z, fast growth)",
+                  title="Growth exponent (median of per-run fits)")
 
 
 def fig5_onset(out: Path, c: dict) -> Path:
-    kf = c.get("log10k0_fit")
-    label = f"slope {kf['slope']:.2f} +- {kf['slope_err']:.2f}" if kf else ""
-    return _points_and_fit(out / "fig5_onset.png", c, "log10_k0", np.log10, kf, label,
-                           "log10 k0 (ensemble fit)", xlabel="log10 gamma", ylabel="log10 k0",
-                           title="Onset time of coarsening")
+    return _per_L(out, c, "k0", np.log10, np.log10, "log10k0_fit", "fig5_onset",
+                  xlabel="log10 gamma", ylabel="log10 k0", title="Onset of coarsening")
 
 
-def _points_and_fit(path: Path, c: dict, name: str, xmap, fit: dict | None, fit_label: str,
-                    label: str, **axes) -> Path:
-    """The ensemble fit value `name` (with its bootstrap error) at each gamma,
-    against xmap(gamma), and the straight line `fit` through them."""
+def fig6_predictability(out: Path, o: dict) -> Path:
     plt = _plt()
-    g = np.array(c["gammas"])
-    y = np.array([c["fits"][f"{x:g}"][name] for x in g], float)
-    err = np.array([c["fits"][f"{x:g}"][f"{name}_se"] for x in g], float)
-    fig, ax = plt.subplots(figsize=(5.5, 4.2))
-    ax.errorbar(xmap(g), y, yerr=err, fmt="o", capsize=3, label=label)
-    if fit:
-        x = xmap(np.array([g.min(), g.max()]))
-        ax.plot(x, fit["intercept"] + fit["slope"] * x, "-", label=fit_label)
-    ax.set(**axes)
-    ax.legend(fontsize=8)
-    return _save(fig, path)
-
-
-def fig6_predictability(out: Path, c: dict) -> Path:
-    plt = _plt()
-    k, V = _series(c)
-    gammas = list(c["gammas"])
-    pick = [g for g in (10.0, 14.0) if g in gammas] or gammas[-2:]
-    fig, axes = plt.subplots(1, len(pick), figsize=(5 * len(pick), 4.2), sharey=True,
-                             squeeze=False)
+    k = np.array(o["k"])
+    shown = o["V_shown"]
+    fig, axes = plt.subplots(1, max(1, len(shown)), figsize=(5 * max(1, len(shown)), 4.2),
+                             sharey=True, squeeze=False)
     use = k >= 1
-    for ax, g in zip(axes[0], pick, strict=True):
-        i = gammas.index(g)
-        for r in V[i]:
-            ax.plot(k[use], r[use], lw=0.9)
-        sp = c["spread"]
-        j = list(sp["gamma"]).index(g)
-        std = sp["std_log10_k0"][j]
-        ax.set(xscale="log", yscale="log", xlabel="shake k",
-               title=f"gamma = {g:g}: {V.shape[1]} runs, std log10 k0 = "
-                     f"{std:.2f}" if std == std else f"gamma = {g:g}: {V.shape[1]} runs")
+    ch = o["change"] or {}
+    for ax, (g, runs) in zip(axes[0], shown.items(), strict=False):
+        for r in runs:
+            ax.plot(k[use], np.array(r)[use], lw=0.9)
+        title = f"gamma = {g}: {len(runs)} runs"
+        if ch:
+            s = ch["spread"][ch["gammas"].index(float(g))]
+            title += ", IQR log10 k0 = " + (f"{s:.2f}" if s is not None else "inf")
+        ax.set(xscale="log", yscale="log", xlabel="shake k", title=title)
     axes[0, 0].set_ylabel("V")
-    gc = c.get("gamma_c")
-    fig.suptitle(f"Predictability of the onset; gamma_c = {gc:.3g}" if gc == gc
-                 else "Predictability of the onset; gamma_c not reached in the gammas sampled")
+    if not ch:
+        fig.suptitle(f"Predictability of the onset (L = {o['L']}): {o['change_error']}")
+        return _save(fig, out / "fig6_predictability.png")
+    gc = ch["gamma_c"]
+    fig.suptitle(f"Predictability of the onset (L = {o['L']}); gamma_c = {gc:.3g}"
+                 if gc is not None else f"Predictability of the onset (L = {o['L']}); no "
+                 f"change point in gamma {min(ch['gammas']):g}-{max(ch['gammas']):g}")
     return _save(fig, out / "fig6_predictability.png")
+
+
+def fig7_onset_distribution(out: Path, o: dict) -> Path:
+    plt = _plt()
+    ch = o["change"]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4.2))
+    if ch is None:
+        a2.set_title(f"no change-point fit: {o['change_error']}")
+    for row in o["rows"]:
+        k0 = np.array([np.nan if v is None else v for v in row["k0_runs"]])
+        jit = (np.arange(k0.size) / max(k0.size - 1, 1) - 0.5) * 0.3
+        a1.plot(row["gamma"] + jit, np.log10(k0), ".", color="C0", ms=4)
+        n_never = int(np.sum(~np.isfinite(k0)))
+        if n_never:
+            a1.annotate(f"{n_never} never", (row["gamma"], a1.get_ylim()[1]), fontsize=6,
+                        ha="center")
+    a1.set(xlabel="gamma", ylabel="log10 k0 (one dot per run)",
+           title=f"Onset distribution, L = {o['L']}, K = {o['shakes']}")
+    if ch is None:
+        return _save(fig, out / "fig7_onset_distribution.png")
+    g = np.array(ch["gammas"])
+    s = np.array([np.nan if v is None else v for v in ch["spread"]])
+    a2.errorbar(g, s, yerr=ch["spread_se"], fmt="o", capsize=3, label="IQR of log10 k0")
+    a2.plot(g, ch["frac_grew"], "s--", ms=4, label="fraction of runs that grew")
+    if ch["hinge_gamma_c"] is not None:
+        a2.axvline(ch["hinge_gamma_c"], color="k", ls=":" if ch["gamma_c"] is None else "-",
+                   label=("gamma_c" if ch["gamma_c"] is not None else "best hinge (not chosen)"))
+    a2.set(xlabel="gamma", title=f"onset spread: {ch['model']} model chosen by BIC")
+    a2.legend(fontsize=7)
+    return _save(fig, out / "fig7_onset_distribution.png")
 
 
 def _save(fig, path: Path) -> Path:

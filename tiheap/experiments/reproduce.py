@@ -3,35 +3,38 @@
 Runs the ensembles that the questions of docs/model.md need (as sweeps on
 one Dask cluster, each into its own zarr store under <out>/stores, so an
 interrupted `reproduce` resumes where it stopped), fits them with
-`tiheap.analysis`, and writes six figures and a report.
+`tiheap.analysis`, and writes the figures and a report (report.md, and
+report.json in strict JSON: undefined values are null).
 
 | question | runs | figure |
 | --- | --- | --- |
 | 1 morphology | gamma = 4 and 7, one seed, snapshots at k = 5, 10, 15, 30, 50 | fig1 |
-| 2 depinning | bisection on gamma per nbar, `seeds` runs per evaluation | fig2 |
-| 3 coarsening | gamma = 6, 8, 10, 12, 14 x `seeds` | fig3 |
-| 4 growth exponent | stage fits of question 3's runs | fig4 |
-| 5 onset time | stage fits of question 3's runs | fig5 |
-| 6 predictability | question 3's runs at gamma = 10 and 14; spread of k0 | fig6 |
+| 2 depinning | a bisection on gamma per (nbar, seed), nbar = 0.5 .. 10 | fig2 |
+| 3 coarsening | gamma = 6, 8, 10, 12, 14 x seeds, at every L of the preset | fig3 |
+| 4 growth exponent | growth-stage fits of question 3's runs; z(gamma) per L | fig4 |
+| 5 onset time | the same fits; log10 k0 against log10 gamma per L | fig5 |
+| 6 predictability | gamma = 10 .. 20 in steps of 1 x 20 seeds: onset distribution | fig6, fig7 |
 
-Definitions (also in the report):
+Definitions (each also in report.json under "definitions"):
 
-* Stages: `tiheap.analysis.stages` (piecewise-linear fit of ln V on ln k,
-  k >= 1: flat, power law V ~ k^z, flat). Ensemble values fit the mean of
-  ln V over seeds; uncertainties are bootstrap standard errors over seeds.
-* Depinning: an ensemble at (nbar, gamma) is depinned when V(K)/V(0) >= 1.1
-  in more than half of its seeds; gamma_0(nbar) is bisected on that
-  criterion to a relative tolerance `tol` (its uncertainty is half the final
-  bracket). The slope is the least-squares slope of log gamma_0 on log nbar.
-* Predictability: the spread of k0 across seeds is the standard deviation of
-  log10 k0 over runs that grew; gamma_c is the smallest gamma above which
-  that spread stays above SPREAD_THRESHOLD (0.2 dex, a factor 1.6) at every
-  larger gamma sampled, interpolated linearly (`critical_gamma`).
+* Stages: `tiheap.analysis.growth` (flat, growth V ~ k^z, optional slower
+  crossover, optional saturation; BIC picks the pieces). Each answer is the
+  median over runs of the runs' own fits, +- half its 68% bootstrap interval;
+  the fit of the mean of ln V is given beside it, and the three-piece fit of
+  `tiheap.analysis.stages` for comparison.
+* Depinning: `tiheap.experiments.depinning_scan` (a threshold per seed; the
+  mean over seeds, its error from seed scatter and bracket).
+* Finite size: the same fits at each L, on the first `fs_seeds` seeds at
+  every L (the same seeds everywhere); a quantity has converged at L when it
+  agrees with the value at the next larger L within twice their combined
+  errors. The gas hop bound: a site emptied of grains rebounds with
+  alpha(0) = n0sq / n1sq, so its hops reach Rmax = xi (alpha(0) gamma)^2; the
+  smallest L listed for a gamma is the smallest L of the preset with Rmax < L/2.
+* gamma_c: `tiheap.analysis.predictability.onset_change`.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -42,34 +45,51 @@ import numpy as np
 
 from ..errors import UserError
 
-SPREAD_THRESHOLD = 0.2  # dex of k0 across seeds; see the module docstring
 MORPHOLOGY_K = (5, 10, 15, 30, 50)
 COARSENING_GAMMAS = (6.0, 8.0, 10.0, 12.0, 14.0)
+ONSET_GAMMAS = tuple(float(g) for g in range(10, 21))
+DEPINNING_NBAR = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0)
+PRESETS = ("quick", "study")
+#: Sub-ranges of nbar for the depinning slope (thin, few-layer, thick layers).
+DEPINNING_SUBRANGES = ((0.0, 1.0), (1.0, 3.0), (3.0, math.inf))
 
 
 @dataclass(frozen=True)
 class Sizes:
-    """How big each part is; `QUICK` for CI, `FULL` for a paper's figures."""
+    """How big each part is: `QUICK` for CI, `STUDY` for the answers."""
 
+    preset: str
     morph_L: int
+    coarse_Ls: tuple[int, ...]
+    coarse_shakes: tuple[int, ...]  # one per L
+    coarse_seeds: tuple[int, ...]  # one per L
+    study_L: int  # the L whose fits answer questions 3-5
+    fs_seeds: int  # seeds used at every L for the finite-size table
+    onset_L: int
+    onset_shakes: int
+    onset_seeds: int
     depin_L: int
     depin_shakes: int
     depin_seeds: int
     depin_nbar: tuple[float, ...]
-    depin_tol: float  # relative
-    coarse_L: int
-    coarse_shakes: int
-    coarse_seeds: int
+    depin_tol: float  # relative to the mean-field value
     coarse_gammas: tuple[float, ...] = COARSENING_GAMMAS
+    onset_gammas: tuple[float, ...] = ONSET_GAMMAS
     n_boot: int = 200
 
 
-QUICK = Sizes(morph_L=32, depin_L=24, depin_shakes=15, depin_seeds=2, depin_nbar=(1.0, 2.0),
-              depin_tol=0.15, coarse_L=24, coarse_shakes=30, coarse_seeds=3,
-              coarse_gammas=(6.0, 10.0, 14.0), n_boot=50)
-FULL = Sizes(morph_L=128, depin_L=64, depin_shakes=30, depin_seeds=4,
-             depin_nbar=(0.5, 1.0, 1.5, 2.0, 3.0), depin_tol=0.03, coarse_L=64,
-             coarse_shakes=300, coarse_seeds=10)
+QUICK = Sizes(preset="quick", morph_L=32, coarse_Ls=(16, 24), coarse_shakes=(30, 30),
+              coarse_seeds=(3, 3), study_L=24, fs_seeds=3, onset_L=24, onset_shakes=30,
+              onset_seeds=4, depin_L=16, depin_shakes=15, depin_seeds=2,
+              depin_nbar=(1.0, 2.0), depin_tol=0.15, coarse_gammas=(6.0, 10.0, 14.0),
+              onset_gammas=(5.0, 6.0, 8.0, 10.0), n_boot=30)
+#: Sizes from the finite-size study of docs/results/answers.md. Wall time on a
+#: 2-core machine: see that page (about 1.2 h, most of it L = 256 and 512).
+STUDY = Sizes(preset="study", morph_L=128, coarse_Ls=(64, 128, 256, 512),
+              coarse_shakes=(300, 200, 150, 100), coarse_seeds=(10, 10, 10, 4), study_L=256,
+              fs_seeds=4, onset_L=128, onset_shakes=80, onset_seeds=20, depin_L=64,
+              depin_shakes=30, depin_seeds=8, depin_nbar=DEPINNING_NBAR, depin_tol=0.02)
+SIZES = {"quick": QUICK, "study": STUDY}
 
 
 @dataclass
@@ -81,28 +101,31 @@ class Report:
 
 
 def reproduce(out: Path, quick: bool = False, workers: int | None = None,
-              scheduler: str | None = None, progress: bool = True) -> Report:
-    """Run every part, write fig1..fig6, report.md and report.json into `out`."""
+              scheduler: str | None = None, progress: bool = True,
+              preset: str | None = None) -> Report:
+    """Run every part, write the figures, report.md and report.json into `out`."""
     try:
-        import matplotlib  # noqa: F401
+        import matplotlib  # noqa: F401  (only to fail early, before hours of runs)
     except ImportError:
         raise UserError("reproduce draws its figures with matplotlib, which is not "
                         "installed: pip install 'tiheap[plots]' (or pip install "
                         "matplotlib)") from None
+    import dask  # lazy: a Dask import costs ~1 s and analysis users do not need it
+
     from .. import __version__
     from ..sweep.runner import DASK_CONFIG
 
-    sizes = QUICK if quick else FULL
+    name = preset or ("quick" if quick else "study")
+    if name not in SIZES:
+        raise UserError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    sizes = SIZES[name]
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "stores").mkdir(exist_ok=True)
+    (out / "stores").mkdir(parents=True, exist_ok=True)
     report = Report(sizes=asdict(sizes), version=__version__)
-    report.results["mode"] = "quick" if quick else "full"
-    import dask
-
+    report.results["mode"] = name
     with dask.config.set(DASK_CONFIG), _client(workers, scheduler) as client:
         ctx = _Ctx(out, sizes, client, progress, report)
-        for part in (_morphology, _coarsening, _depinning):
+        for part in (_morphology, _coarsening, _onset, _depinning):
             t = time.perf_counter()
             part(ctx)
             report.wall_s[part.__name__.strip("_")] = time.perf_counter() - t
@@ -111,7 +134,9 @@ def reproduce(out: Path, quick: bool = False, workers: int | None = None,
 
     figures.draw_all(out, report)
     report.wall_s["figures"] = time.perf_counter() - t
-    _write_report(out, report)
+    from .report import write_report
+
+    write_report(out, report)
     return report
 
 
@@ -149,24 +174,27 @@ class _client:
 
     def __enter__(self):
         import contextlib
+        import os
 
         from distributed import Client
 
-        from ..sweep.runner import local_cluster
+        from ..sweep.runner import client_kwargs, local_cluster
 
         self._stack = contextlib.ExitStack()
         if self.scheduler:
-            s = str(self.scheduler)
-            kw = {"scheduler_file": s} if s.endswith(".json") else {"address": s}
-            return self._stack.enter_context(Client(**kw))
-        import os
-
+            return self._stack.enter_context(Client(**client_kwargs(self.scheduler)))
         n = self.workers or os.cpu_count() or 1
         cluster = self._stack.enter_context(local_cluster(n))
         return self._stack.enter_context(Client(cluster))
 
     def __exit__(self, *exc) -> None:
         self._stack.close()
+
+
+def _V(ds) -> tuple[np.ndarray, np.ndarray, list[float]]:
+    """(k, V (gamma, seed, k), gammas) of a sweep over gamma and seeds."""
+    V = ds["V"].transpose("gamma", "seed", "k").values
+    return ds["k"].values, np.asarray(V, dtype=np.float64), [float(g) for g in ds["gamma"].values]
 
 
 # ---- the parts ---------------------------------------------------------------
@@ -186,159 +214,160 @@ def _morphology(ctx: _Ctx) -> None:
         "snapshots_file": "stores/morphology_snapshots.npz"}
 
 
+def gas_hop_range(gamma: float, xi: float = 5.959, n0sq: float = 1 / 3,
+                  n1sq: float = 2 / 3) -> float:
+    """Rmax of an empty site's rebound, xi (alpha(0) gamma)^2 (the longest hop)."""
+    return xi * (n0sq / n1sq * gamma) ** 2
+
+
 def _coarsening(ctx: _Ctx) -> None:
-    from ..analysis import ensemble_fit, onset_spread_by_gamma
-    from .analyze import gamma_trends
+    from ..analysis import gamma_trends, growth_ensemble
+    from ..analysis.growth import GROWTH_QUANTITIES
+    from ..params import Params
 
     sz = ctx.sizes
-    ds = ctx.sweep("coarsening", {"L": sz.coarse_L, "shakes": sz.coarse_shakes},
-                   {"gamma": list(sz.coarse_gammas), "seeds": sz.coarse_seeds},
-                   {"log": 6})
-    k = ds["k"].values
-    gammas = [float(g) for g in ds["gamma"].values]
-    V = ds["V"].isel(nbar=0).values if "nbar" in ds.dims else ds["V"].values
-    per_gamma, runs_by_gamma = {}, []
+    p0 = Params()
+    by_L: dict[str, Any] = {}
+    for L, K, seeds in zip(sz.coarse_Ls, sz.coarse_shakes, sz.coarse_seeds, strict=True):
+        ds = ctx.sweep(f"coarsening_L{L}", {"L": L, "shakes": K},
+                       {"gamma": list(sz.coarse_gammas), "seeds": seeds}, {"log": 10})
+        k, V, gammas = _V(ds)
+        entry: dict[str, Any] = {"L": L, "shakes": K, "seeds": seeds, "gammas": gammas}
+        for label, n in (("all", seeds), ("fs", min(sz.fs_seeds, seeds))):
+            rows = []
+            for i, g in enumerate(gammas):
+                fit = growth_ensemble(k, V[i, :n], n_boot=sz.n_boot,
+                                      n_boot_mean=min(40, sz.n_boot), seed=0)
+                row = {"gamma": g, "frac_grew": fit.frac_grew, "model": fit.fit.model}
+                for q in GROWTH_QUANTITIES:
+                    e = fit[q]
+                    row[q] = {"median": e.median, "err": e.median_err, "iqr": e.iqr,
+                              "n": e.n_defined, "mean_fit": e.mean_fit,
+                              "mean_fit_se": e.mean_fit_se}
+                if label == "all":
+                    row["runs"] = [{"k0": f.k0, "z": f.z, "k1": f.k1, "ks": f.ks,
+                                    "model": f.model, "grew": f.grew} for f in fit.runs]
+                    row["three_piece"] = _three_piece(k, V[i, :n], sz.n_boot)
+                rows.append(row)
+            tr = gamma_trends(gammas, [r["z"]["median"] for r in rows],
+                              [r["k0"]["median"] for r in rows])
+            entry[label] = {"n_seeds": n, "rows": rows, **tr}
+        if L == sz.study_L:
+            entry["V"] = V.tolist()
+            entry["k"] = k.tolist()
+        by_L[str(L)] = entry
+    ctx.report.results["coarsening"] = {
+        "study_L": sz.study_L, "by_L": by_L,
+        "finite_size": _finite_size(by_L, sz, p0),
+        "gas_hop_Rmax": {f"{g:g}": gas_hop_range(g, p0.xi, p0.n0sq, p0.n1sq)
+                         for g in sz.coarse_gammas}}
+
+
+def _three_piece(k: np.ndarray, V: np.ndarray, n_boot: int) -> dict[str, Any]:
+    from ..analysis import ensemble_fit
+
+    f = ensemble_fit(k, V, n_boot=min(40, n_boot), seed=0)
+    return {q: {"mean_fit": f[q].mean_fit, "mean_fit_se": f[q].mean_fit_se,
+                "median": f[q].median} for q in ("k0", "z", "ks")}
+
+
+def _finite_size(by_L: dict[str, Any], sz: Sizes, p0) -> dict[str, Any]:
+    """Which answers converge with L (on the same seeds at every L), and where gas
+    hops fit in half the lattice."""
+    Ls = sorted(int(a) for a in by_L)
+    table = []
+    for q in ("z", "k0", "k1"):
+        for i, g in enumerate(sz.coarse_gammas):
+            vals = []
+            for L in Ls:
+                r = by_L[str(L)]["fs"]["rows"][i][q]
+                vals.append((L, r["median"], r["err"]))
+            conv = None
+            for (L, a, ea), (_, b, eb) in zip(vals, vals[1:], strict=False):
+                if None in (a, b, ea, eb):
+                    continue
+                if abs(a - b) <= 2.0 * math.hypot(ea, eb):
+                    conv = L
+                    break
+            table.append({"quantity": q, "gamma": g, "values": vals, "converged_at_L": conv})
+    gas = {}
+    for g in sz.coarse_gammas:
+        R = gas_hop_range(g, p0.xi, p0.n0sq, p0.n1sq)
+        ok = [L for L in Ls if R < L / 2]
+        gas[f"{g:g}"] = {"Rmax": R, "smallest_L": ok[0] if ok else None,
+                         "needs_L_above": 2 * R}
+    return {"Ls": Ls, "table": table, "gas_hops_below_half_L": gas,
+            "criterion": "agrees with the next larger L within 2 combined errors "
+                         "(errors: half the 68% bootstrap interval of the median)"}
+
+
+def _onset(ctx: _Ctx) -> None:
+    from ..analysis import growth_ensemble, onset_change
+
+    sz = ctx.sizes
+    ds = ctx.sweep(f"onset_L{sz.onset_L}", {"L": sz.onset_L, "shakes": sz.onset_shakes},
+                   {"gamma": list(sz.onset_gammas), "seeds": sz.onset_seeds}, {"log": 4})
+    k, V, gammas = _V(ds)
+    k0s, rows = [], []
     for i, g in enumerate(gammas):
-        runs = V[i]
-        fit = ensemble_fit(k, runs, n_boot=sz.n_boot, seed=0)
-        runs_by_gamma.append(list(fit.pop("runs")))  # per-seed StageFits
-        per_gamma[f"{g:g}"] = _jsonable(fit)
-    spread = onset_spread_by_gamma(np.array(gammas), runs_by_gamma)
-    res = {"L": sz.coarse_L, "shakes": sz.coarse_shakes, "seeds": sz.coarse_seeds,
-           "gammas": gammas, "fits": per_gamma, "spread": _jsonable(spread)}
-    # z(gamma), log10 k0 vs log10 gamma and gamma_c (shared with `tiheap analyze`);
-    # gammas are sorted (open_sweep), as spread is.
-    res.update(gamma_trends(gammas, [per_gamma[f"{g:g}"] for g in gammas],
-                            spread["std_log10_k0"]))
-    res["V"] = V.tolist()
-    res["k"] = k.tolist()
-    ctx.report.results["coarsening"] = res
+        fit = growth_ensemble(k, V[i], n_boot=sz.n_boot, n_boot_mean=0, seed=0)
+        k0 = [f.k0 if f.grew else None for f in fit.runs]
+        k0s.append(k0)
+        rows.append({"gamma": g, "k0_runs": k0, "z_median": fit["z"].median,
+                     "k0_median": fit["k0"].median, "frac_grew": fit.frac_grew})
+    try:
+        change, why = asdict(onset_change(gammas, k0s, sz.onset_shakes, n_boot=sz.n_boot,
+                                          seed=0)), None
+    except ValueError as e:  # e.g. too few gammas where runs grew
+        change, why = None, str(e)
+    show = {}
+    for g in (10.0, 14.0):
+        if g in gammas:
+            show[f"{g:g}"] = V[gammas.index(g), :10].tolist()
+    ctx.report.results["onset"] = {"L": sz.onset_L, "shakes": sz.onset_shakes,
+                                   "seeds": sz.onset_seeds, "rows": rows,
+                                   "change": change, "change_error": why, "k": k.tolist(),
+                                   "V_shown": show}
 
 
 def _depinning(ctx: _Ctx) -> None:
-    from ..analysis import bisect_threshold, grew, loglog_slope, mean_field_gamma0
+    from ..analysis import loglog_slope, mean_field_gamma0
+    from ..params import Params
+    from .depinning_scan import evaluate_runs, scan_thresholds
 
     sz = ctx.sizes
-    rows = []
-    for nbar in sz.depin_nbar:
-        g_mf = float(mean_field_gamma0(nbar))
-        evals = []
+    client = ctx.client
+    n_workers = max(1, len(client.scheduler_info().get("workers", {})))
 
-        def depinned(gamma: float, nbar=nbar, evals=evals) -> bool:
-            ds = ctx.sweep(f"depinning_nbar{nbar:g}_gamma{gamma:.5f}",
-                           {"L": sz.depin_L, "shakes": sz.depin_shakes, "nbar": nbar,
-                            "gamma": gamma}, {"seeds": sz.depin_seeds}, {"at": [0]})
-            V = np.asarray(ds["V"].values).reshape(-1, ds.sizes["k"])
-            ok = bool(grew(V))
-            evals.append({"gamma": gamma, "depinned": ok,
-                          "V_ratio": (V[:, -1] / V[:, 0]).tolist()})
-            return ok
+    def submit(lists):
+        return client.gather(client.map(evaluate_runs, lists, pure=False))
 
-        lo, hi = 0.4 * g_mf, 1.6 * g_mf
-        tol = sz.depin_tol * g_mf
-        try:
-            est, blo, bhi, n = bisect_threshold(depinned, lo, hi, tol)
-        except ValueError as e:  # the bracket does not straddle the threshold
-            rows.append({"nbar": nbar, "gamma0_mean_field": g_mf, "gamma0": math.nan,
-                         "error": str(e), "evaluations": evals})
-            continue
-        rows.append({"nbar": nbar, "gamma0_mean_field": g_mf, "gamma0": est,
-                     "gamma0_err": (bhi - blo) / 2, "bracket": [blo, bhi], "n_evals": n,
-                     "evaluations": evals})
-    res = {"L": sz.depin_L, "shakes": sz.depin_shakes, "seeds": sz.depin_seeds,
-           "criterion": "V(K)/V(0) >= 1.1 in more than half the seeds",
-           "tolerance_relative": sz.depin_tol, "rows": rows}
-    good = [r for r in rows if _finite(r["gamma0"])]
-    if len(good) >= 2:
-        res["slope_fit"] = _jsonable(loglog_slope(np.array([r["nbar"] for r in good]),
-                                                  np.array([r["gamma0"] for r in good])))
-        res["slope_fit_mean_field"] = _jsonable(loglog_slope(
-            np.array([r["nbar"] for r in good]),
-            np.array([r["gamma0_mean_field"] for r in good])))
+    journal = ctx.out / "stores" / f"depinning_L{sz.depin_L}_K{sz.depin_shakes}.jsonl"
+    rows = scan_thresholds(sz.depin_nbar, list(range(sz.depin_seeds)),
+                           {"L": sz.depin_L, "shakes": sz.depin_shakes}, tol=sz.depin_tol,
+                           journal=journal, submit=submit, tasks=n_workers)
+    p0 = Params()
+    for r in rows:
+        # The noise bound: the thinnest initial site, nbar (1 - delta), depins first.
+        r["gamma0_first_site"] = float(mean_field_gamma0(r["nbar"] * (1 - p0.delta)))
+    good = [r for r in rows if r["gamma0"] is not None]
+    res: dict[str, Any] = {"L": sz.depin_L, "shakes": sz.depin_shakes,
+                           "seeds": sz.depin_seeds, "tolerance_relative": sz.depin_tol,
+                           "criterion": "V(K)/V(0) >= 1.1, per seed; bisection on gamma",
+                           "rows": rows, "slopes": []}
+    nb = np.array([r["nbar"] for r in good])
+    g0 = np.array([r["gamma0"] for r in good])
+    mf = np.array([r["gamma0_mean_field"] for r in good])
+    # The whole range, then thin (nbar <= 1), few-layer (1..3) and thick (>= 3) layers.
+    # The whole range, then thin (nbar <= 1), few-layer (1..3) and thick (>= 3) layers.
+    subsets = [np.ones(nb.size, bool)] + [(nb >= lo) & (nb <= hi) for lo, hi in
+                                          DEPINNING_SUBRANGES]
+    for i, sel in enumerate(subsets):
+        if sel.sum() >= 2 and (i == 0 or not sel.all()):
+            res["slopes"].append({"nbar_range": [float(nb[sel].min()), float(nb[sel].max())],
+                                  "measured": asdict(loglog_slope(nb[sel], g0[sel])),
+                                  "mean_field": asdict(loglog_slope(nb[sel], mf[sel]))})
+    if res["slopes"]:
+        res["slope_fit"] = res["slopes"][0]["measured"]
+        res["slope_fit_mean_field"] = res["slopes"][0]["mean_field"]
     ctx.report.results["depinning"] = res
-
-
-# ---- report --------------------------------------------------------------------
-
-
-def _finite(x) -> bool:
-    return x is not None and isinstance(x, int | float) and math.isfinite(x)
-
-
-def _jsonable(obj):
-    if hasattr(obj, "__dataclass_fields__"):
-        return _jsonable(asdict(obj))
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
-def _fmt(x, err=None, digits=3) -> str:
-    if not _finite(x):
-        return "n/a"
-    s = f"{x:.{digits}g}"
-    return s + (f" +- {err:.2g}" if _finite(err) else "")
-
-
-def _write_report(out: Path, rep: Report) -> None:
-    data = _jsonable(asdict(rep))
-    (out / "report.json").write_text(json.dumps(data, indent=1, allow_nan=True))
-    r = rep.results
-    lines = [f"# tiheap reproduce ({r['mode']})", "",
-             f"tiheap {rep.version}. Wall time: "
-             + ", ".join(f"{k} {v:.0f} s" for k, v in rep.wall_s.items()) + ".", "",
-             "Parameters: MODEL.md defaults except as listed (xi = 5.959, i.e. grains of "
-             "1 mm; every gamma scales as sqrt(1/xi)).", ""]
-    m = r.get("morphology", {})
-    if m:
-        lines += ["## 1. Morphology (fig1_morphology.png)", "",
-                  f"L = {m['L']}, seed 0. V at k = {m['k']}:", ""]
-        lines += [f"- gamma = {g}: " + ", ".join(f"{v:.3g}" for v in vs)
-                  for g, vs in m["V_at_k"].items()]
-        lines.append("")
-    d = r.get("depinning", {})
-    if d:
-        lines += ["## 2. Depinning (fig2_depinning.png)", "",
-                  f"L = {d['L']}, K = {d['shakes']} shakes, {d['seeds']} seeds per point; "
-                  f"criterion: {d['criterion']}; bisection to {100 * d['tolerance_relative']:g}%"
-                  " of the mean-field value.", "",
-                  "| nbar | gamma_0 measured | mean field |", "| --- | --- | --- |"]
-        lines += [f"| {row['nbar']:g} | {_fmt(row['gamma0'], row.get('gamma0_err'))} | "
-                  f"{row['gamma0_mean_field']:.3g} |" for row in d["rows"]]
-        if "slope_fit" in d:
-            sf, mf = d["slope_fit"], d["slope_fit_mean_field"]
-            lines += ["", f"log-log slope of gamma_0 vs nbar: {_fmt(sf['slope'], sf['slope_err'])}"
-                      f" (mean-field curve over the same nbar: {mf['slope']:.3g})"]
-        lines.append("")
-    c = r.get("coarsening", {})
-    if c:
-        lines += ["## 3-6. Coarsening, growth exponent, onset, predictability", "",
-                  f"L = {c['L']}, K = {c['shakes']} shakes, {c['seeds']} seeds per gamma. "
-                  "Fits of the seed-mean of ln V; +- is the bootstrap standard error over "
-                  "seeds.", "",
-                  "| gamma | k0 | z | ks | runs grown | std log10 k0 |",
-                  "| --- | --- | --- | --- | --- | --- |"]
-        spread = c["spread"]
-        for i, g in enumerate(c["gammas"]):
-            f = c["fits"][f"{g:g}"]
-            lines.append(f"| {g:g} | {_fmt(f.get('k0'), f.get('k0_se'))} | "
-                         f"{_fmt(f.get('z'), f.get('z_se'))} | {_fmt(f.get('ks'), f.get('ks_se'))}"
-                         f" | {_fmt(f.get('frac_grew'))} | {_fmt(spread['std_log10_k0'][i])} |")
-        if "z_fit" in c:
-            z = c["z_fit"]
-            lines += ["", f"z(gamma) = ({_fmt(z['slope'], z['slope_err'])}) gamma + "
-                      f"({_fmt(z['intercept'], z['intercept_err'])}), R^2 = {z['r2']:.3g}"]
-        if "log10k0_fit" in c:
-            z = c["log10k0_fit"]
-            lines += [f"log10 k0 = ({_fmt(z['slope'], z['slope_err'])}) log10 gamma + "
-                      f"({_fmt(z['intercept'], z['intercept_err'])}), R^2 = {z['r2']:.3g}"]
-        lines += [f"gamma_c = {_fmt(c['gamma_c'])} ({c['gamma_c_criterion']})", ""]
-    lines += ["Definitions: see the docstring of tiheap/experiments/reproduce.py and "
-              "tiheap/analysis/*.py.", ""]
-    (out / "report.md").write_text("\n".join(lines))

@@ -1,0 +1,183 @@
+"""Depinning thresholds per seed: a bisection on gamma for every (nbar, seed).
+
+Definition (quote this)
+-----------------------
+A run *depinned* when V(K) / V(0) >= `factor` (1.1: the heaplet volume rose by
+at least 10% within K shakes, V(0) being the initial layer). For one initial
+layer (nbar, seed), its threshold gamma_0 is where that switches from False
+to True as gamma grows, found by bisection to a relative bracket `tol` of
+the mean-field value: each seed has its own threshold, so the seed-to-seed
+scatter is measured rather than hidden in a majority vote. The starting
+bracket is [lo, hi] x gamma_0^MF(nbar); it is widened (lo / 1.5, hi x 1.5) for
+a seed whose layer already depins at lo or still does not at hi.
+
+The threshold of an nbar is the mean of its seeds' thresholds; its standard
+error combines the seed scatter and the bisection bracket,
+
+    se^2 = var_seeds / n_seeds + (w / 2)^2 / 3,
+
+var_seeds the sample variance (ddof = 1) of the per-seed thresholds and w the
+mean final bracket width (a threshold uniform within a bracket of width w has
+variance w^2 / 12).
+
+Each round evaluates every unfinished (nbar, seed) at its bracket's midpoint
+in one `tiheap.batch.Batch` per task (runs that differ only in gamma, nbar
+and seed share kernel launches). Every evaluation is appended to a journal
+(JSON lines): a later call with the same journal replays them and goes on
+where it stopped, so an interrupted scan loses at most one round.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..analysis.depinning import mean_field_gamma0
+
+DEFAULT_FACTOR = 1.1
+
+
+@dataclass
+class _Bracket:
+    nbar: float
+    seed: int
+    lo: float
+    hi: float
+    lo_ok: bool = False  # lo evaluated and not depinned
+    hi_ok: bool = False  # hi evaluated and depinned
+    widenings: int = 0
+
+    def next_gamma(self) -> float:
+        if not self.lo_ok:
+            return self.lo
+        if not self.hi_ok:
+            return self.hi
+        return 0.5 * (self.lo + self.hi)
+
+
+def evaluate_runs(runs: Sequence[dict[str, Any]], factor: float = DEFAULT_FACTOR) -> list[float]:
+    """V(K) / V(0) of each run (one Batch); `runs` are Params keyword dicts.
+
+    Runs inside a Dask worker or in-process; initialises Taichi on the CPU if
+    needed (the task's first call pays for it).
+    """
+    from ..batch import Batch
+    from ..params import Params
+
+    batch = Batch([Params(**r) for r in runs])
+    records = batch.run()
+    return [float(rec[-1].V / rec[0].V) for rec in records]
+
+
+def _key(nbar: float, seed: int, gamma: float) -> str:
+    return f"{nbar:.12g}|{seed}|{gamma:.12g}"
+
+
+def scan_thresholds(
+    nbars: Sequence[float],
+    seeds: Sequence[int],
+    base: dict[str, Any],
+    *,
+    tol: float = 0.01,
+    lo: float = 0.5,
+    hi: float = 1.5,
+    factor: float = DEFAULT_FACTOR,
+    journal: str | Path | None = None,
+    submit: Callable[[list[list[dict[str, Any]]]], list[list[float]]] | None = None,
+    tasks: int = 1,
+    max_rounds: int = 60,
+    log: Callable[[str], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Per-seed thresholds for every nbar; returns one row per nbar.
+
+    base: Params keywords shared by every run (L, shakes, delta, xi, ...).
+    tol, lo, hi: relative to gamma_0^MF(nbar). submit(task_lists) runs each
+    list of run dicts as one batch and returns their V(K)/V(0) ratios (default:
+    in-process, one after the other); `tasks` is how many lists a round is
+    split into (the number of workers).
+    """
+    if submit is None:
+        def submit(task_lists):
+            return [evaluate_runs(t, factor) for t in task_lists]
+    done: dict[str, float] = {}
+    jpath = Path(journal) if journal is not None else None
+    if jpath is not None and jpath.exists():
+        for line in jpath.read_text().splitlines():
+            try:
+                e = json.loads(line)
+                done[_key(e["nbar"], e["seed"], e["gamma"])] = float(e["ratio"])
+            except (ValueError, KeyError, TypeError):
+                continue  # a line cut short by a kill: evaluated again
+    brackets = [_Bracket(float(nb), int(s), lo * mean_field_gamma0(nb),
+                         hi * mean_field_gamma0(nb)) for nb in nbars for s in seeds]
+    evals: dict[tuple[float, int], list[dict[str, float]]] = {
+        (b.nbar, b.seed): [] for b in brackets}
+
+    def finished(b: _Bracket) -> bool:
+        return b.lo_ok and b.hi_ok and (b.hi - b.lo) <= tol * mean_field_gamma0(b.nbar)
+
+    for rnd in range(max_rounds):
+        todo = [b for b in brackets if not finished(b) and b.widenings < 8]
+        if not todo:
+            break
+        need = [(b, b.next_gamma()) for b in todo]
+        fresh = [(b, g) for b, g in need if _key(b.nbar, b.seed, g) not in done]
+        if fresh:
+            runs = [dict(base, nbar=b.nbar, seed=b.seed, gamma=g) for b, g in fresh]
+            n = max(1, min(tasks, len(runs)))
+            bounds = [round(i * len(runs) / n) for i in range(n + 1)]
+            lists = [runs[a:c] for a, c in zip(bounds, bounds[1:], strict=False)]
+            ratios = [r for out in submit(lists) for r in out]
+            lines = []
+            for (b, g), r in zip(fresh, ratios, strict=True):
+                done[_key(b.nbar, b.seed, g)] = r
+                lines.append(json.dumps({"nbar": b.nbar, "seed": b.seed, "gamma": g,
+                                         "ratio": r}))
+            if jpath is not None:
+                with jpath.open("a") as fh:
+                    fh.write("\n".join(lines) + "\n")
+        for b, g in need:
+            r = done[_key(b.nbar, b.seed, g)]
+            dep = r >= factor
+            evals[(b.nbar, b.seed)].append({"gamma": g, "ratio": r, "depinned": dep})
+            if not b.lo_ok and g == b.lo:
+                if dep:
+                    b.lo, b.widenings = b.lo / 1.5, b.widenings + 1
+                else:
+                    b.lo_ok = True
+            elif not b.hi_ok and g == b.hi:
+                if dep:
+                    b.hi_ok = True
+                else:
+                    b.hi, b.widenings = b.hi * 1.5, b.widenings + 1
+            elif dep:
+                b.hi = g
+            else:
+                b.lo = g
+        if log is not None:
+            log(f"depinning round {rnd + 1}: {len(fresh)} runs evaluated, "
+                f"{sum(finished(b) for b in brackets)}/{len(brackets)} thresholds found")
+    rows = []
+    for nb in nbars:
+        mine = [b for b in brackets if b.nbar == float(nb)]
+        ok = [b for b in mine if finished(b)]
+        th = np.array([0.5 * (b.lo + b.hi) for b in ok])
+        w = float(np.mean([b.hi - b.lo for b in ok])) if ok else math.nan
+        n = th.size
+        var = float(th.var(ddof=1)) if n >= 2 else math.nan
+        se = math.sqrt(var / n + (w / 2) ** 2 / 3) if n >= 2 else math.nan
+        rows.append({
+            "nbar": float(nb), "gamma0_mean_field": float(mean_field_gamma0(nb)),
+            "gamma0": float(th.mean()) if n else None, "gamma0_se": se if n >= 2 else None,
+            "seed_std": math.sqrt(var) if n >= 2 else None, "bracket_width": w if ok else None,
+            "per_seed": [{"seed": b.seed, "gamma0": 0.5 * (b.lo + b.hi), "lo": b.lo,
+                          "hi": b.hi, "found": finished(b),
+                          "evaluations": evals[(b.nbar, b.seed)]} for b in mine],
+            "n_found": n, "n_seeds": len(mine)})
+    return rows

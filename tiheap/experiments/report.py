@@ -1,0 +1,178 @@
+"""report.md and report.json of `reproduce`: every answer with its uncertainty and definition."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from ..output.files import atomic_write
+from ..output.jsonio import to_jsonable, write_json
+
+
+def _ok(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def fmt(x: Any, err: Any = None, digits: int = 3) -> str:
+    """`x +- err` to `digits` significant digits; 'n/a' where undefined."""
+    if not _ok(x):
+        return "n/a"
+    s = f"{x:.{digits}g}"
+    return s + (f" +- {err:.2g}" if _ok(err) else "")
+
+
+def _line(lf: dict | None, x: str) -> str:
+    if not lf:
+        return "n/a (fewer than two gammas with a value)"
+    slope = fmt(lf["slope"], lf["slope_err"])
+    icpt = fmt(lf["intercept"], lf["intercept_err"])
+    return f"({slope}) {x} + ({icpt}), R^2 = {fmt(lf['r2'])}, {lf['n']} gammas"
+
+
+def answers(r: dict[str, Any]) -> list[tuple[str, str, str]]:
+    """(question, answer, definition) rows for the summary table."""
+    out = []
+    c = r.get("coarsening")
+    if c:
+        st = c["by_L"][str(c["study_L"])]["all"]
+        L = c["study_L"]
+        out.append(("4. growth exponent z(gamma)", _line(st["z_fit"], "gamma"),
+                    f"per-run growth-stage fits at L = {L}, median per gamma"))
+        out.append(("5. onset log10 k0 vs log10 gamma", _line(st["log10k0_fit"], "log10 gamma"),
+                    f"the same fits at L = {L}"))
+        out.append(("3. stages", ", ".join(
+            f"gamma {row['gamma']:g}: k0 {fmt(row['k0']['median'], row['k0']['err'])}, "
+            f"z {fmt(row['z']['median'], row['z']['err'])}, "
+            f"k1 {fmt(row['k1']['median'], row['k1']['err'])}" for row in st["rows"]),
+            "median over runs +- half its 68% bootstrap interval"))
+    d = r.get("depinning")
+    if d and d.get("slopes"):
+        s0 = d["slopes"][0]
+        out.append(("2. depinning slope d ln gamma_0 / d ln nbar",
+                    f"{fmt(s0['measured']['slope'], s0['measured']['slope_err'])} over nbar "
+                    f"{s0['nbar_range'][0]:g}-{s0['nbar_range'][1]:g} (mean field over the "
+                    f"same nbar: {fmt(s0['mean_field']['slope'])})",
+                    f"per-seed bisection, L = {d['L']}, K = {d['shakes']}"))
+    o = r.get("onset")
+    if o and o["change"] is None:
+        out.append(("6. predictability gamma_c", f"not fitted: {o['change_error']}", ""))
+    elif o:
+        ch = o["change"]
+        if ch["gamma_c"] is not None:
+            ci = ch["gamma_c_ci68"]
+            ans = f"gamma_c = {fmt(ch['gamma_c'])}" + (
+                f" (68%: {ci[0]:.3g}-{ci[1]:.3g})" if ci else "")
+        else:
+            ans = (f"no gamma_c in gamma {min(ch['gammas']):g}-{max(ch['gammas']):g}: the "
+                   f"{ch['model']} model describes the onset spread (hinge chosen in "
+                   f"{fmt(100 * (ch['hinge_frac'] or 0), digits=2)}% of resamples)")
+        out.append(("6. predictability gamma_c", ans,
+                    f"change point of the onset spread, L = {o['L']}, {o['seeds']} runs per "
+                    "gamma"))
+    return out
+
+
+def write_report(out: Path, rep) -> None:
+    """Write report.json (strict JSON) and report.md into `out`."""
+    from .analyze import DEFINITIONS
+    from .reproduce import __doc__ as reproduce_doc
+
+    data = asdict(rep)
+    data["definitions"] = {"analysis": DEFINITIONS, "reproduce": reproduce_doc}
+    write_json(to_jsonable(data), out / "report.json")
+    r = rep.results
+    lines = [f"# tiheap reproduce ({r['mode']})", "",
+             f"tiheap {rep.version}. Wall time: "
+             + ", ".join(f"{k} {v:.0f} s" for k, v in rep.wall_s.items()) + ".", "",
+             "Model reading: docs/model.md defaults (xi = 5.959, i.e. grains of 1 mm, and "
+             "nbar = 1 as 'a thin layer'). Every gamma scales as sqrt(1/xi): for other "
+             "grains multiply the gammas below by sqrt(5.959 / xi).", "",
+             "## Answers", "", "| question | answer | definition |", "| --- | --- | --- |"]
+    lines += [f"| {q} | {a} | {d} |" for q, a, d in answers(r)]
+    lines.append("")
+    m = r.get("morphology")
+    if m:
+        lines += ["## 1. Morphology (fig1_morphology.png)", "",
+                  f"L = {m['L']}, seed 0. V at k = {m['k']}:", ""]
+        lines += [f"- gamma = {g}: " + ", ".join(f"{v:.3g}" for v in vs)
+                  for g, vs in m["V_at_k"].items()]
+        lines.append("")
+    d = r.get("depinning")
+    if d:
+        lines += ["## 2. Depinning (fig2_depinning.png)", "",
+                  f"L = {d['L']}, K = {d['shakes']} shakes, {d['seeds']} seeds per nbar, "
+                  f"criterion {d['criterion']}, bracket {100 * d['tolerance_relative']:g}% of "
+                  "the mean-field value. +- combines seed scatter and bracket.", "",
+                  "| nbar | gamma_0 | seed std | mean field | thinnest site nbar(1-delta) |",
+                  "| --- | --- | --- | --- | --- |"]
+        lines += [f"| {row['nbar']:g} | {fmt(row['gamma0'], row['gamma0_se'], 4)} | "
+                  f"{fmt(row['seed_std'], digits=2)} | {row['gamma0_mean_field']:.4g} | "
+                  f"{row['gamma0_first_site']:.4g} |" for row in d["rows"]]
+        lines += ["", "| nbar range | log-log slope, measured | mean field |",
+                  "| --- | --- | --- |"]
+        lines += [f"| {s['nbar_range'][0]:g}-{s['nbar_range'][1]:g} | "
+                  f"{fmt(s['measured']['slope'], s['measured']['slope_err'])} | "
+                  f"{fmt(s['mean_field']['slope'])} |" for s in d["slopes"]]
+        lines.append("")
+    c = r.get("coarsening")
+    if c:
+        st = c["by_L"][str(c["study_L"])]
+        lines += ["## 3-5. Coarsening, growth exponent, onset (fig3, fig4, fig5)", "",
+                  f"L = {st['L']}, K = {st['shakes']}, {st['seeds']} runs per gamma. Medians "
+                  "over runs of each run's growth-stage fit, +- half the 68% bootstrap "
+                  "interval of the median; 'mean fit' is the fit of the mean of ln V; "
+                  "'3-piece' the three-piece fit of the mean for comparison.", "",
+                  "| gamma | k0 | z | k1 (end of fast growth) | ks | grew | z mean fit | "
+                  "z 3-piece |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for row in st["all"]["rows"]:
+            lines.append(
+                f"| {row['gamma']:g} | {fmt(row['k0']['median'], row['k0']['err'])} | "
+                f"{fmt(row['z']['median'], row['z']['err'])} | "
+                f"{fmt(row['k1']['median'], row['k1']['err'])} | "
+                f"{fmt(row['ks']['median'], row['ks']['err'])} | {fmt(row['frac_grew'])} | "
+                f"{fmt(row['z']['mean_fit'], row['z']['mean_fit_se'])} | "
+                f"{fmt(row['three_piece']['z']['mean_fit'])} |")
+        lines += ["", f"z(gamma) = {_line(st['all']['z_fit'], 'gamma')}",
+                  f"log10 k0 = {_line(st['all']['log10k0_fit'], 'log10 gamma')}", ""]
+        fs = c["finite_size"]
+        lines += ["### Finite size (fig4: one curve per L)", "",
+                  f"The same first seeds at every L; converged: {fs['criterion']}.", "",
+                  "| quantity | gamma | " + " | ".join(f"L = {L}" for L in fs["Ls"])
+                  + " | converged at L |", "| --- " * (3 + len(fs["Ls"])) + "|"]
+        for t in fs["table"]:
+            lines.append(f"| {t['quantity']} | {t['gamma']:g} | "
+                         + " | ".join(fmt(v, e) for _, v, e in t["values"])
+                         + f" | {t['converged_at_L'] or 'not within the Ls run'} |")
+        lines += ["", "Gas hops (an emptied site: Rmax = xi (alpha(0) gamma)^2):", "",
+                  "| gamma | Rmax | smallest L run with Rmax < L/2 |", "| --- | --- | --- |"]
+        lines += [f"| {g} | {v['Rmax']:.0f} | {v['smallest_L'] or 'none (needs L > '}"
+                  f"{'' if v['smallest_L'] else format(v['needs_L_above'], '.0f') + ')'} |"
+                  for g, v in fs["gas_hops_below_half_L"].items()]
+        lines.append("")
+    o = r.get("onset")
+    if o and o["change"] is None:
+        lines += ["## 6. Predictability", "", f"No change-point fit: {o['change_error']}", ""]
+    elif o:
+        ch = o["change"]
+        lines += ["## 6. Predictability (fig6_predictability.png, fig7_onset_distribution.png)",
+                  "", f"L = {o['L']}, K = {o['shakes']}, {o['seeds']} runs per gamma.", "",
+                  "| gamma | runs grown | median log10 k0 | IQR log10 k0 |",
+                  "| --- | --- | --- | --- |"]
+        for i, g in enumerate(ch["gammas"]):
+            s = ch["spread"][i]
+            lines.append(f"| {g:g} | {fmt(ch['frac_grew'][i])} | "
+                         f"{fmt(ch['median_log10_k0'][i])} | "
+                         f"{fmt(s, ch['spread_se'][i]) if s is not None else 'inf'} |")
+        lines += ["", "BIC: " + ", ".join(f"{k} {v:.1f}" for k, v in ch["bic"].items())
+                  + f"; chosen: {ch['model']}."]
+        if ch["gamma_c"] is not None:
+            lines.append(f"gamma_c = {fmt(ch['gamma_c'])}, 68% interval {ch['gamma_c_ci68']}.")
+        else:
+            lines.append("No gamma_c: the onset spread shows no change point in the gammas "
+                         f"sampled (the best hinge would sit at {fmt(ch['hinge_gamma_c'])}).")
+        lines.append("")
+    lines += ["Definitions: report.json ('definitions'), tiheap/experiments/reproduce.py and "
+              "the docstrings of tiheap/analysis/*.py; docs/analysis.md.", ""]
+    atomic_write(out / "report.md", "\n".join(lines).encode())
