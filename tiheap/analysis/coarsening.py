@@ -638,7 +638,9 @@ def ensemble_coarsening(obs, ds, gamma: float, *, seed_dim: str = "seed",
     - collapse: the snapshots after the onset (k >= k0 of the stage fit, k >= 1)
       with R_ens <= r_max_fraction L (or the shakes `collapse_ks`), both
       normalisations; ``early``: the same measure over the snapshots
-      1 <= k < k0 (before the onset), for contrast; ``noise``: the measure
+      1 <= k < k0 (before the onset), for contrast; ``pairs``: the measure of
+      each two consecutive collapse snapshots (where scaling sets in);
+      ``late``: the last three collapse snapshots; ``noise``: the measure
       between the means of two halves of the seeds at one snapshot, rms over
       the collapse snapshots, i.e. the spread that sampling alone gives.
     - census: heaps, gas_fraction and mean_heap_mass, mean and standard error
@@ -679,6 +681,17 @@ def ensemble_coarsening(obs, ds, gamma: float, *, seed_dim: str = "seed",
         coll[norm] = scaling_collapse(q, S_ens[csel], normalize=norm, window=window).spread
         coll["early " + norm] = scaling_collapse(q, S_ens[esel], normalize=norm,
                                                  window=window).spread
+    # Local collapse: each pair of consecutive collapse snapshots; late: the
+    # last three of them (where the pair spreads say whether scaling set in).
+    cj = np.flatnonzero(csel)
+    pairs = [{"ks": [int(ks[a]), int(ks[b])],
+              "spread": scaling_collapse(q, S_ens[[a, b]], window=window).spread}
+             for a, b in zip(cj[:-1], cj[1:], strict=True)]
+    late = cj[-3:]
+    late_spread = (scaling_collapse(q, S_ens[late], window=window).spread
+                   if late.size >= 2 else math.nan)
+    late_q1sq = (scaling_collapse(q, S_ens[late], normalize="q1^2", window=window).spread
+                 if late.size >= 2 else math.nan)
     half = S_runs.shape[0] // 2
     noise = []
     for j in np.flatnonzero(csel):
@@ -714,12 +727,24 @@ def ensemble_coarsening(obs, ds, gamma: float, *, seed_dim: str = "seed",
                      "spread_q1sq": coll["q1^2"], "noise_split_half": noise_rms,
                      "early_ks": ks[esel].tolist(),
                      "early_spread_variance": coll["early variance"],
-                     "early_spread_q1sq": coll["early q1^2"]},
+                     "early_spread_q1sq": coll["early q1^2"],
+                     "pairs": pairs, "late_ks": ks[late].tolist(),
+                     "late_spread_variance": late_spread, "late_spread_q1sq": late_q1sq},
         "R_over_l_collapse": {
             "mean": float(np.mean((R_ens / l_gm)[csel])) if csel.any() else math.nan,
             "rel_spread": (float(np.std((R_ens / l_gm)[csel]) / np.mean((R_ens / l_gm)[csel]))
                            if csel.any() else math.nan)},
         "lnR_vs_lnl": _fit_dict(one_scale),
+        "late": {
+            "ks": ks[late].tolist(),
+            "R_over_l": (R_ens / l_gm)[late].tolist(),
+            "R_over_l_rel_spread": (float(np.std((R_ens / l_gm)[late])
+                                          / np.mean((R_ens / l_gm)[late]))
+                                    if late.size else math.nan),
+            "lnR_vs_lnl": _fit_dict(linear_fit(np.log(l_gm[late]), np.log(R_ens[late]))
+                                    if late.size >= 2 else None),
+            "R_vs_k": _fit_dict(linear_fit(np.log(ks[late]), np.log(R_ens[late]))
+                                if late.size >= 2 else None)},
         "census": census,
         "S_ens": S_ens, "q": q,  # arrays for the figures (not JSON)
     }

@@ -7,7 +7,7 @@ chain on opened sweeps (`tiheap.open_sweep`) and writes the figures and a
 small JSON of numbers. From the command line:
 
     python -m tiheap.experiments.coarsening_figures STORE.zarr [STORE.zarr ...]
-        --out DIR [--collapse-gamma G ...] [--tag NAME]
+        --out DIR [--collapse-gamma G ...] [--detail-L L ...]
 
 Definitions are those of tiheap/analysis/coarsening.py (docs/coarsening.md).
 """
@@ -205,8 +205,8 @@ def _jsonable(r: dict[str, Any]) -> dict[str, Any]:
             return {k: clean(x) for k, x in v.items()}
         if isinstance(v, list | tuple):
             return [clean(x) for x in v]
-        if isinstance(v, float | np.floating):
-            return float(v) if math.isfinite(v) else None  # strict JSON: no NaN/inf
+        if isinstance(v, float | np.floating):  # 6 significant digits; strict JSON: no NaN/inf
+            return float(f"{float(v):.6g}") if math.isfinite(v) else None
         if isinstance(v, np.integer):
             return int(v)
         return v
@@ -216,12 +216,14 @@ def _jsonable(r: dict[str, Any]) -> dict[str, Any]:
 
 def evidence(stores: Sequence[str | Path], out: str | Path, *,
              collapse_gammas: Sequence[float] | None = None,
-             heap_size_ks: Sequence[int] | None = None) -> dict[str, Any]:
+             heap_size_ks: Sequence[int] | None = None,
+             detail_Ls: Sequence[int] | None = None) -> dict[str, Any]:
     """For each sweep store: snapshot observables, `ensemble_coarsening` per
     gamma, the figures (S(q, k) and collapse per gamma in `collapse_gammas`,
     default every gamma; census; lengths; heap sizes at `heap_size_ks`, default
-    the last three snapshot shakes with k >= 1) and ``coarsening.json`` in `out`.
-    Returns the JSON's content."""
+    the last three snapshot shakes with k >= 1) and ``coarsening.json`` in `out`;
+    with `detail_Ls`, the per-store figures only for those lattice sizes (the
+    numbers for all). Returns the JSON's content."""
     import tiheap
 
     out = Path(out)
@@ -237,16 +239,18 @@ def evidence(stores: Sequence[str | Path], out: str | Path, *,
         results = [co.ensemble_coarsening(obs, ds, g) for g in gammas]
         by_L[L] = results
         figs = []
+        detail = detail_Ls is None or L in detail_Ls
         for r in results:
-            if collapse_gammas is None or r["gamma"] in collapse_gammas:
+            if detail and (collapse_gammas is None or r["gamma"] in collapse_gammas):
                 figs.append(fig_structure_factor(
                     out / f"sq_collapse_{tag}_gamma{r['gamma']:g}.png", r["q"],
                     np.asarray(r["S_ens"]), r["k"], collapse_ks=r["collapse"]["ks"],
                     noise=r["collapse"]["noise_split_half"],
                     title=f"L = {L}, gamma = {r['gamma']:g}, {r['seeds']} seeds"))
-        figs.append(fig_census(out / f"census_{tag}.png", results,
-                               title=f"L = {L}, mean of {results[0]['seeds']} seeds"))
-        figs.append(fig_lengths(out / f"lengths_{tag}.png", results, title=f"L = {L}"))
+        if detail:
+            figs.append(fig_census(out / f"census_{tag}.png", results,
+                                   title=f"L = {L}, mean of {results[0]['seeds']} seeds"))
+            figs.append(fig_lengths(out / f"lengths_{tag}.png", results, title=f"L = {L}"))
         ks = np.asarray(obs["snapshot_k"].values)
         hk = list(heap_size_ks) if heap_size_ks is not None else ks[ks >= 1][-3:].tolist()
         g_mid = gammas[len(gammas) // 2]
@@ -258,8 +262,9 @@ def evidence(stores: Sequence[str | Path], out: str | Path, *,
             parts = [m for idx, m in masses.items()
                      if idx[-1] == j and idx[dims.index("gamma")] == gi]
             dists[f"k = {kk}"] = co.heap_size_distribution(parts, bins=10)
-        figs.append(fig_heap_sizes(out / f"heap_sizes_{tag}_gamma{g_mid:g}.png", dists,
-                                   title=f"Heap masses, L = {L}, gamma = {g_mid:g}"))
+        if detail:
+            figs.append(fig_heap_sizes(out / f"heap_sizes_{tag}_gamma{g_mid:g}.png", dists,
+                                       title=f"Heap masses, L = {L}, gamma = {g_mid:g}"))
         summary["stores"][tag] = {
             "store": str(store), "L": L, "shakes": int(ds.sizes["k"]) - 1,
             "per_gamma": [_jsonable(r) for r in results],
@@ -275,7 +280,8 @@ def evidence(stores: Sequence[str | Path], out: str | Path, *,
         if pick:
             p = fig_finite_size(out / "finite_size.png", by_L, pick)
             summary["finite_size_figure"] = p.name
-    (out / "coarsening.json").write_text(json.dumps(_jsonable(summary), indent=1) + "\n")
+    (out / "coarsening.json").write_text(
+        json.dumps(_jsonable(summary), allow_nan=False, separators=(",", ":")) + "\n")
     return summary
 
 
@@ -284,8 +290,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("stores", nargs="+")
     ap.add_argument("--out", required=True)
     ap.add_argument("--collapse-gamma", type=float, nargs="*", default=None)
+    ap.add_argument("--detail-L", type=int, nargs="*", default=None,
+                    help="draw the per-store figures only for these L")
     args = ap.parse_args(argv)
-    s = evidence(args.stores, args.out, collapse_gammas=args.collapse_gamma)
+    s = evidence(args.stores, args.out, collapse_gammas=args.collapse_gamma,
+                 detail_Ls=args.detail_L)
     def f(v, fmt=".3f"):
         return "n/a" if v is None else format(v, fmt)
 
@@ -295,7 +304,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{tag} gamma {r['gamma']:>4g}: collapse ks {c['ks']} spread "
                   f"{f(c['spread_variance'])} (q1^2: {f(c['spread_q1sq'])}, noise "
                   f"{f(c['noise_split_half'])}; early ks {c['early_ks']}: "
-                  f"{f(c['early_spread_variance'])}); R/l "
+                  f"{f(c['early_spread_variance'])}; late ks {c['late_ks']}: "
+                  f"{f(c['late_spread_variance'])}; pairs "
+                  f"{[f(p['spread'], '.2f') for p in c['pairs']]}); R/l "
                   f"{f(r['R_over_l_collapse']['mean'], '.2f')}; dlnR/dlnl "
                   f"{f(one and one['slope'], '.2f')}; R exponent "
                   f"{f(g and g['slope'])} vs z/3 {f(r['R_growth']['z_over_3'])}")
