@@ -74,13 +74,13 @@ def answers(r: dict[str, Any]) -> list[tuple[str, str, str]]:
     return out
 
 
-def write_report(out: Path, rep) -> None:
-    """Write report.json (strict JSON) and report.md into `out`."""
+def write_report(out: Path, rep, definitions: str) -> None:
+    """Write report.json (strict JSON) and report.md into `out`; `definitions`
+    (reproduce's own) go into report.json beside the analysis ones."""
     from .analyze import DEFINITIONS
-    from .reproduce import __doc__ as reproduce_doc
 
     data = asdict(rep)
-    data["definitions"] = {"analysis": DEFINITIONS, "reproduce": reproduce_doc}
+    data["definitions"] = {"analysis": DEFINITIONS, "reproduce": definitions}
     write_json(to_jsonable(data), out / "report.json")
     r = rep.results
     lines = [f"# tiheap reproduce ({r['mode']})", "",

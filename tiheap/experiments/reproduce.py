@@ -86,7 +86,7 @@ QUICK = Sizes(preset="quick", morph_L=32, coarse_Ls=(16, 24), coarse_shakes=(30,
 #: Sizes from the finite-size study of docs/results/answers.md. Wall time on a
 #: 2-core machine: see that page (about 1.2 h, most of it L = 256 and 512).
 STUDY = Sizes(preset="study", morph_L=128, coarse_Ls=(64, 128, 256, 512),
-              coarse_shakes=(300, 200, 150, 100), coarse_seeds=(10, 10, 10, 4), study_L=256,
+              coarse_shakes=(300, 200, 150, 100), coarse_seeds=(10, 10, 10, 10), study_L=512,
               fs_seeds=4, onset_L=128, onset_shakes=80, onset_seeds=20, depin_L=64,
               depin_shakes=30, depin_seeds=8, depin_nbar=DEPINNING_NBAR, depin_tol=0.02)
 SIZES = {"quick": QUICK, "study": STUDY}
@@ -112,7 +112,7 @@ def reproduce(out: Path, quick: bool = False, workers: int | None = None,
                         "matplotlib)") from None
     import dask  # lazy: a Dask import costs ~1 s and analysis users do not need it
 
-    from .. import __version__
+    from ..provenance import __version__
     from ..sweep.runner import DASK_CONFIG
 
     name = preset or ("quick" if quick else "study")
@@ -136,7 +136,7 @@ def reproduce(out: Path, quick: bool = False, workers: int | None = None,
     report.wall_s["figures"] = time.perf_counter() - t
     from .report import write_report
 
-    write_report(out, report)
+    write_report(out, report, __doc__ or "")
     return report
 
 
