@@ -25,9 +25,9 @@ Definitions (each also in report.json under "definitions"):
 * Depinning: `tiheap.experiments.depinning_scan` (a threshold per seed; the
   mean over seeds, its error from seed scatter and bracket).
 * Finite size: the same fits at each L, on the first `fs_seeds` seeds at
-  every L (the same seeds everywhere); a quantity has converged at L when it
-  agrees with the value at the next larger L within twice their combined
-  errors. The gas hop bound: a site emptied of grains rebounds with
+  every L (the same seeds everywhere); a quantity has converged at the
+  smallest L whose value agrees with its value at every larger L within
+  twice their combined errors. The gas hop bound: a site emptied of grains rebounds with
   alpha(0) = n0sq / n1sq, so its hops reach Rmax = xi (alpha(0) gamma)^2; the
   smallest L listed for a gamma is the smallest L of the preset with Rmax < L/2.
 * gamma_c: `tiheap.analysis.predictability.onset_change`.
@@ -283,10 +283,11 @@ def _finite_size(by_L: dict[str, Any], sz: Sizes, p0) -> dict[str, Any]:
                 r = by_L[str(L)]["fs"]["rows"][i][q]
                 vals.append((L, r["median"], r["err"]))
             conv = None
-            for (L, a, ea), (_, b, eb) in zip(vals, vals[1:], strict=False):
-                if None in (a, b, ea, eb):
+            for j, (L, a, ea) in enumerate(vals[:-1]):
+                later = vals[j + 1:]
+                if None in (a, ea) or any(None in (b, eb) for _, b, eb in later):
                     continue
-                if abs(a - b) <= 2.0 * math.hypot(ea, eb):
+                if all(abs(a - b) <= 2.0 * math.hypot(ea, eb) for _, b, eb in later):
                     conv = L
                     break
             table.append({"quantity": q, "gamma": g, "values": vals, "converged_at_L": conv})
@@ -297,8 +298,9 @@ def _finite_size(by_L: dict[str, Any], sz: Sizes, p0) -> dict[str, Any]:
         gas[f"{g:g}"] = {"Rmax": R, "smallest_L": ok[0] if ok else None,
                          "needs_L_above": 2 * R}
     return {"Ls": Ls, "table": table, "gas_hops_below_half_L": gas,
-            "criterion": "agrees with the next larger L within 2 combined errors "
-                         "(errors: half the 68% bootstrap interval of the median)"}
+            "criterion": "the smallest L whose value agrees with the value at every larger "
+                         "L within 2 combined errors (errors: half the 68% bootstrap "
+                         "interval of the median over the same seeds)"}
 
 
 def _onset(ctx: _Ctx) -> None:
