@@ -1,8 +1,10 @@
-"""What a sweep's driver shows (tiheap.progress.SweepProgress), how it reads
---scheduler (runner.client_kwargs) and how "auto" batches are bounded in
-time (runner.bound_batches). No Dask cluster, no Taichi: a fake clock and a
-text stream. The lines of a real sweep without a terminal are checked in
-tests/test_cluster.py."""
+"""What a sweep's driver shows (tiheap.progress.SweepProgress), how tasks
+report their progress (progress.TaskReporter), how it reads --scheduler
+(runner.client_kwargs) and how "auto" batches are bounded in time
+(runner.bound_batches). Mostly no Dask cluster, no Taichi: a fake clock, a
+fake worker and a text stream; one test runs a small sweep on an embedded
+LocalCluster to see the reports arrive while tasks run. The lines of a real
+sweep without a terminal are checked in tests/test_cluster.py."""
 
 from __future__ import annotations
 
@@ -101,6 +103,140 @@ def test_progress_mode() -> None:
 
 def test_started_event_outside_a_worker_just_runs() -> None:
     assert pg.started_event("topic", "key", divmod, 7, 2) == (3, 1)
+
+
+def test_reported_counts_replace_the_estimate() -> None:
+    clock, out = Clock(), io.StringIO()
+    p = pg.SweepProgress("lines", runs_total=3, every=30, clock=clock, stream=out)
+    p.add_task("a", runs=2, shakes=100, L=10)
+    p.add_task("b", runs=1, shakes=100, L=10)
+    p.event({"key": "a"})
+    p.event({"key": "b"})
+    clock.t += 10  # at the prior (2e5 site-shakes/s) both would be at 95%
+    assert p.estimate() == pytest.approx(0.95 * 200 + 0.95 * 100)
+    p.event({"key": "a", "done": 30})  # a says 30 of its 200: believed over the prior
+    assert p.estimate() == pytest.approx(0.95 * 200 + 0.95 * 100)  # the bar never goes back
+    p._shown = 0.0
+    assert p.estimate() == pytest.approx(30 + 95)  # b has not reported: still estimated
+    p.event({"key": "b", "done": 40})
+    p.event({"key": "a", "done": 10_000})  # capped at the task's work
+    p.event({"key": "a", "done": 20})  # an older count never lowers a newer one
+    assert p.estimate() == pytest.approx(200 + 40)
+    p.task_done("b")
+    p.event({"key": "b", "done": 50})  # late: the task ended, its work is exact
+    assert p.estimate() == pytest.approx(200 + 100)
+    clock.t += 20
+    p.tick()
+    assert out.getvalue().splitlines()[-1] == \
+        "tiheap sweep: 0/3 runs, 10 run-shakes/s (1 task running)"
+    p.event({"key": "c", "done": 5})  # a key never announced is ignored
+    assert p.work_total == 300
+
+
+class FakeWorker:
+    def __init__(self) -> None:
+        self.events: list[tuple[str, dict]] = []
+
+    def log_event(self, topic: str, msg: dict) -> None:
+        self.events.append((topic, msg))
+
+
+class FakeSim:
+    k = 0
+
+
+def _drive(reporter: pg.TaskReporter, last: int) -> None:
+    sim = FakeSim()
+    reporter.start(sim)
+    for k in range(last + 1):
+        sim.k = k
+        reporter(sim, None)
+    reporter.finish(sim)
+
+
+def test_task_reporter_throttles_and_says_the_end(monkeypatch) -> None:
+    import distributed
+
+    worker = FakeWorker()
+    monkeypatch.setattr(distributed, "get_worker", lambda: worker)
+    _drive(pg.TaskReporter("t", "key", replicas=3, base=10, every_s=3600), last=50)
+    assert worker.events == [("t", {"key": "key", "done": 160})]  # only the end: 10 + 50 x 3
+    worker.events.clear()
+    _drive(pg.TaskReporter("t", "key", every_s=0.0), last=4)  # every shake, each count once
+    assert [m["done"] for _, m in worker.events] == [0, 1, 2, 3, 4]
+
+
+def test_task_reporter_is_a_no_op_outside_a_worker(monkeypatch) -> None:
+    import distributed
+
+    def no_worker():
+        raise ValueError("No worker found")
+
+    _drive(pg.TaskReporter("t", "key", every_s=0.0), last=3)  # the real get_worker: no error
+    monkeypatch.setattr(distributed, "get_worker", no_worker)
+    _drive(pg.TaskReporter("t", "key", every_s=0.0), last=3)
+    worker = FakeWorker()
+    monkeypatch.setattr(distributed, "get_worker", lambda: worker)
+    _drive(pg.TaskReporter(None, None, every_s=0.0), last=3)  # no topic: not asked to report
+    assert worker.events == []
+
+    def broken(topic: str, msg: dict) -> None:
+        raise OSError("stream closed")
+
+    worker.log_event = broken
+    _drive(pg.TaskReporter("t", "key", every_s=0.0), last=3)  # a failed send fails nothing
+
+
+def test_tasks_report_progress_before_they_end(tmp_path: Path, monkeypatch) -> None:
+    """A real sweep (one spawned worker): a batch of 2 runs and a run alone,
+    each reporting at every shake (REPORT_EVERY_S = 0, read by the driver),
+    and counts below a task's work reach the driver before the task ends."""
+    import threading
+    import time
+
+    import dask
+    from distributed import Client
+
+    from tiheap.sweep.runner import DASK_CONFIG, local_cluster, run_sweep
+
+    spec = tmp_path / "prog.toml"
+    spec.write_text("[base]\nL = 12\nshakes = 40\n[axes]\ngamma = [6.0, 7.0, 8.0]\n"
+                    "seeds = 1\n[run]\nbatch = 2\n")
+    seen: list[tuple[str, str, int]] = []
+    work: dict[str, int] = {}
+    lock = threading.Lock()
+    reported, task_done, add_task = (pg.SweepProgress.reported, pg.SweepProgress.task_done,
+                                     pg.SweepProgress.add_task)
+
+    def spy_reported(self, key: str, done: int) -> None:
+        with lock:
+            seen.append(("report", key, done))
+        reported(self, key, done)
+
+    def spy_task_done(self, key: str) -> None:
+        with lock:
+            seen.append(("done", key, 0))
+        task_done(self, key)
+
+    def spy_add_task(self, key: str, runs: int, shakes: int, L: int) -> None:
+        work[key] = runs * shakes
+        add_task(self, key, runs, shakes, L)
+
+    monkeypatch.setattr(pg, "REPORT_EVERY_S", 0.0)
+    monkeypatch.setattr(pg.SweepProgress, "reported", spy_reported)
+    monkeypatch.setattr(pg.SweepProgress, "task_done", spy_task_done)
+    monkeypatch.setattr(pg.SweepProgress, "add_task", spy_add_task)
+    with dask.config.set(DASK_CONFIG), local_cluster(1) as cluster, Client(cluster) as client:
+        res = run_sweep(spec, scheduler=client, progress="lines", report_every=3600)
+        time.sleep(0.2)  # let any last event land before the spies go
+    assert len(res.done) == 3 and not res.failed
+    assert sorted(work.values()) == [40, 80]  # a run alone and a batch of two
+    for key, total in work.items():
+        ended = seen.index(("done", key, 0))
+        before = [d for kind, k, d in seen[:ended] if kind == "report" and k == key]
+        assert any(0 < d < total for d in before), (key, seen)
+        assert before == sorted(before)
+        assert all(d <= total for kind, k, d in seen if k == key)
 
 
 def test_client_kwargs_one_rule(tmp_path: Path) -> None:

@@ -6,10 +6,13 @@
 advanced by one shake): a tqdm bar with an ETA on a terminal ("bar"), or,
 for cluster logs and pipes ("lines"), one line per completed run and every
 `every` seconds a status line ``x/y runs, z run-shakes/s``. A task reports
-only when it starts (`started_event`, sent from the worker) and when it ends
-(its future), so the run-shakes of tasks still running are an estimate: their
+when it starts (`started_event`, sent from the worker), while it runs (a
+`TaskReporter` attached to its Simulation or Batch sends the run-shakes it
+has done, at most every `REPORT_EVERY_S` seconds and at its end) and when it
+ends (its future). Finished work and the last report of a running task are
+exact; only a task that started and has not reported yet is estimated: its
 time so far at the speed that finished tasks measured (before any finished,
-`SITE_SHAKE_S`), never more than 95% of their work. Finished work is exact.
+`SITE_SHAKE_S`), never more than 95% of its work.
 """
 
 from __future__ import annotations
@@ -36,6 +39,11 @@ SITE_SHAKE_S = 5e-6
 
 #: How modes are named: "bar" (tqdm, terminal), "lines" (logs, pipes), "none".
 MODES = ("bar", "lines", "none")
+
+#: Seconds of wall time between two progress events of one task (plus one at
+#: its end). The driver reads it when it submits a task and passes it along,
+#: so setting it in the driver's process is enough (the tests make it small).
+REPORT_EVERY_S = 2.0
 
 
 class ProgressBar(Callback):
@@ -91,12 +99,68 @@ def started_event(topic: str, key: str, fn: Callable[..., Any], *args: Any) -> A
     return fn(*args)
 
 
+class TaskReporter(Callback):
+    """Worker side: the run-shakes a sweep task has done, as Dask events on
+    `topic` (``{"key": key, "done": n}``), at most one every `every_s` seconds
+    of wall time and one at the end.
+
+    `replicas` is the number of runs the Simulation or Batch advances at once,
+    `base` the run-shakes the task had done before it (runs of the task that
+    were complete already, or finished alone after a failed batch). Per shake
+    it costs one `time.monotonic()` and a comparison: events leave only when
+    due, through the worker's batched stream. Outside a Dask worker (or
+    without a topic) it does nothing, so tasks run the same in-process.
+    """
+
+    def __init__(self, topic: str | None, key: str | None, replicas: int = 1, base: int = 0,
+                 every_s: float | None = None) -> None:
+        self.topic, self.key = topic, key
+        self.replicas, self.base = replicas, base
+        self.every_s = REPORT_EVERY_S if every_s is None else every_s
+        self._worker: Any = None
+        self._next = 0.0
+        self._sent = -1
+
+    def start(self, sim: Any) -> None:
+        self._worker = None
+        if self.topic is None or self.key is None:
+            return
+        try:
+            from distributed import get_worker  # lazy: single runs use this module, not Dask
+
+            self._worker = get_worker()
+        except Exception:  # noqa: BLE001 - ValueError outside a worker; no Dask at all
+            return
+        self._next = time.monotonic() + self.every_s
+
+    def __call__(self, sim: Any, record: Any) -> None:
+        if self._worker is not None and time.monotonic() >= self._next:
+            self._send(sim.k)
+            self._next = time.monotonic() + self.every_s
+
+    def finish(self, sim: Any) -> None:
+        if self._worker is not None:
+            self._send(sim.k)
+            self._worker = None
+
+    def _send(self, k: int) -> None:
+        done = self.base + int(k) * self.replicas
+        if done == self._sent:
+            return
+        try:
+            self._worker.log_event(self.topic, {"key": self.key, "done": done})
+            self._sent = done
+        except Exception:  # noqa: BLE001 - progress is never worth failing a run
+            self._worker = None
+
+
 @dataclass
 class _Task:
     runs: int
     shakes: int  # per run
     sites: int  # L * L
     started: float | None = None
+    reported: int | None = None  # run-shakes done, as the task last said
 
     @property
     def work(self) -> int:
@@ -117,9 +181,10 @@ class SweepProgress:
 
     `runs_total` counts every run of the sweep, `runs_skipped` those complete
     before it started, `shakes_skipped` their run-shakes. Tasks are announced
-    with `add_task` (retries too: they add work), marked running by `started`
-    (thread-safe: Dask calls it from its event loop), and ended by
-    `task_done`; `run_done`/`run_failed` count runs. Call `tick()` often (it
+    with `add_task` (retries too: they add work), marked running by `started`,
+    brought up to date by `reported` (both thread-safe: Dask calls them, through
+    `event`, from its event loop), and ended by `task_done`;
+    `run_done`/`run_failed` count runs. Call `tick()` often (it
     draws at most every `refresh` s, and the status line every `every` s) and
     `close()` at the end (lines mode: a last status line).
     """
@@ -177,6 +242,23 @@ class SweepProgress:
             if task is not None and task.started is None:
                 task.started = self.clock()
 
+    def reported(self, key: str, done: int) -> None:
+        """A running task says it has done `done` run-shakes (thread-safe)."""
+        with self._lock:
+            task = self._tasks.get(key)
+            if task is None:
+                return  # it ended already: its work is counted exactly
+            if task.started is None:
+                task.started = self.clock()
+            task.reported = max(task.reported or 0, min(int(done), task.work))
+
+    def event(self, msg: dict[str, Any]) -> None:
+        """A task's Dask event: a progress report (``done``) or its start."""
+        if "done" in msg:
+            self.reported(msg["key"], msg["done"])
+        else:
+            self.started(msg["key"])
+
     def task_done(self, key: str) -> None:
         """The task ended, well or not: its work is no longer in flight."""
         with self._lock:
@@ -215,11 +297,13 @@ class SweepProgress:
         return 1.0 / SITE_SHAKE_S
 
     def estimate(self) -> float:
-        """Run-shakes done: finished tasks exactly, running ones estimated."""
+        """Run-shakes done: finished tasks exactly, running ones as they last
+        reported, and only those that have not reported yet estimated."""
         speed = self.site_shakes_per_s()
         now = self.clock()
         with self._lock:
-            flying = sum(min(0.95 * t.work, (now - t.started) * speed / t.sites)
+            flying = sum(t.reported if t.reported is not None else
+                         min(0.95 * t.work, (now - t.started) * speed / t.sites)
                          for t in self._tasks.values() if t.started is not None)
             done = self.work_before + self.work_done + flying
         self._shown = max(self._shown, min(done, self.work_total))

@@ -217,7 +217,9 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
     from .task import run_batch, run_one
 
     token = uuid.uuid4().hex[:8]
-    topic = f"tiheap-sweep-{token}"  # the tasks' start events (progress.started_event)
+    # The tasks' events: their start (progress.started_event) and the run-shakes
+    # they have done as they go (progress.TaskReporter).
+    topic = f"tiheap-sweep-{token}"
     meta: dict[str, tuple[list[RunSpec], int]] = {}
     done_before = [r for r in spec.runs() if r.run_id in set(result.skipped)]
     prog = _progress.SweepProgress(mode, result.total, len(result.skipped),
@@ -236,7 +238,7 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
         client = _client(stack, scheduler, workers, len(todo))
         _warn_threads(client, note)
         if mode != "none":
-            client.subscribe_topic(topic, lambda event: prog.started(event[1]["key"]))
+            client.subscribe_topic(topic, lambda event: prog.event(event[1]))
             stack.callback(_quietly, client.unsubscribe_topic, topic)
             link = _dashboard(client)
             if link:
@@ -249,14 +251,17 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
             meta[key] = (group, attempt)
             prog.add_task(key, len(group), group[0].params.shakes, group[0].params.L)
             ks = spec.snapshots.ks(group[0].params.shakes)
+            # Read here, not in the worker: the driver's process decides the interval.
+            report = (topic, key, _progress.REPORT_EVERY_S) if mode != "none" else None
             if len(group) == 1:
                 run = group[0]
                 fn, args = run_one, (run.params.to_dict(), run.run_id, str(store_path), ks,
-                                     spec.arch, spec.threads, run.coords)
+                                     spec.arch, spec.threads, run.coords, report)
             else:
                 runs = [{"params": r.params.to_dict(), "run_id": r.run_id, "coords": r.coords}
                         for r in group]
-                fn, args = run_batch, (runs, str(store_path), ks, spec.arch, spec.threads)
+                fn, args = run_batch, (runs, str(store_path), ks, spec.arch, spec.threads,
+                                       report)
             if mode != "none":  # the same task, saying when it starts
                 fn, args = _progress.started_event, (topic, key, fn, *args)
             return client.submit(fn, *args, key=key, pure=False, retries=0)

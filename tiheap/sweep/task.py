@@ -5,7 +5,9 @@ everything that touches Taichi itself: it initialises the backend in the
 worker process on first use (later tasks in the same process reuse it, and
 reuse the lattice fields through `with Simulation(...)`, which saves the
 recompilation), runs, and writes its own group of the store, so nothing big
-travels back to the driver.
+travels back to the driver. Given `report` (the driver's event topic, the
+task's key and the interval), it also tells the driver how many run-shakes it
+has done as it goes (`progress.TaskReporter`; nothing outside a Dask worker).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from .. import backend, provenance
 from ..batch import Batch
 from ..callbacks import Callback
 from ..params import Params
+from ..progress import TaskReporter
 from ..records import SERIES_COLUMNS, default_observe_every
 from ..schedules import AtShakes, Schedule
 from ..simulation import Simulation
@@ -46,10 +49,19 @@ class _Snapshots(Callback):
 #: simulations at once in one process, so tasks are serialised here.
 _TAICHI_LOCK = threading.Lock()
 
+#: What a task needs to report its progress: (event topic, task key, seconds
+#: between events); see `progress.TaskReporter`. None: it does not report.
+Report = tuple[str, str, float] | None
+
+
+def _reporter(report: Report, replicas: int = 1, base: int = 0) -> TaskReporter:
+    topic, key, every_s = report if report is not None else (None, None, None)
+    return TaskReporter(topic, key, replicas=replicas, base=base, every_s=every_s)
+
 
 def run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
             snapshot_ks: list[int], arch: str = "cpu", threads: int | None = 1,
-            coords: dict[str, Any] | None = None) -> dict[str, Any]:
+            coords: dict[str, Any] | None = None, report: Report = None) -> dict[str, Any]:
     """Simulate one run of a sweep and write its group into the store.
 
     Idempotent: a complete group of `run_id` already in the store is left
@@ -58,12 +70,14 @@ def run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
     driver reports it. Returns a small summary dict.
     """
     with _TAICHI_LOCK:
-        return _run_one(params_dict, run_id, store_path, snapshot_ks, arch, threads, coords)
+        return _run_one(params_dict, run_id, store_path, snapshot_ks, arch, threads, coords,
+                        report)
 
 
 def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
              snapshot_ks: list[int], arch: str, threads: int | None,
-             coords: dict[str, Any] | None) -> dict[str, Any]:
+             coords: dict[str, Any] | None, report: Report = None,
+             base: int = 0) -> dict[str, Any]:
     t0 = time.perf_counter()
     done = _complete_or_cleared(store_path, run_id)
     if done is not None:
@@ -72,7 +86,7 @@ def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
     running = backend.init(arch, threads)
 
     snaps = _Snapshots(AtShakes(tuple(snapshot_ks)))
-    with Simulation(params, [snaps]) as sim:
+    with Simulation(params, [snaps, _reporter(report, 1, base)]) as sim:
         records = sim.run()
     return _write(store_path, run_id, params, coords, records, snaps.k, snaps.frames,
                   running, t0, batch=1)
@@ -91,7 +105,8 @@ def _complete_or_cleared(store_path: str, run_id: str) -> dict[str, Any] | None:
 
 
 def run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[int],
-              arch: str = "cpu", threads: int | None = 1) -> list[dict[str, Any]]:
+              arch: str = "cpu", threads: int | None = 1,
+              report: Report = None) -> list[dict[str, Any]]:
     """Simulate several runs of a sweep in one `Batch` and write each one's group.
 
     `runs` are dicts with params, run_id and coords; the runs must differ only
@@ -102,14 +117,15 @@ def run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[int
     """
     with _TAICHI_LOCK:
         try:
-            return _run_batch(runs, store_path, snapshot_ks, arch, threads)
+            return _run_batch(runs, store_path, snapshot_ks, arch, threads, report)
         except Exception:  # noqa: BLE001 - each run is retried alone below
             pass
         outcomes = []
-        for run in runs:
+        for i, run in enumerate(runs):
+            base = i * int(run["params"]["shakes"])  # the runs of a batch share `shakes`
             try:
                 outcomes.append(_run_one(run["params"], run["run_id"], store_path, snapshot_ks,
-                                         arch, threads, run.get("coords")))
+                                         arch, threads, run.get("coords"), report, base))
             except Exception as e:  # noqa: BLE001 - reported per run to the driver
                 outcomes.append({"run_id": run["run_id"],
                                  "error": f"{type(e).__name__}: {' '.join(str(e).split())}",
@@ -118,7 +134,7 @@ def run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[int
 
 
 def _run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[int],
-               arch: str, threads: int | None) -> list[dict[str, Any]]:
+               arch: str, threads: int | None, report: Report = None) -> list[dict[str, Any]]:
     t0 = time.perf_counter()
     outcomes: dict[str, dict[str, Any]] = {}
     todo = []
@@ -133,7 +149,9 @@ def _run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[in
         running = backend.init(arch, threads)
 
         snaps = _Snapshots(AtShakes(tuple(snapshot_ks)))  # frames of all replicas
-        with Batch(params, [snaps]) as batch:
+        # Runs complete already count as done (the runs of a batch share `shakes`).
+        reporter = _reporter(report, len(todo), (len(runs) - len(todo)) * params[0].shakes)
+        with Batch(params, [snaps, reporter]) as batch:
             records = batch.run()
         for r, run in enumerate(todo):
             outcomes[run["run_id"]] = _write(
