@@ -193,7 +193,7 @@ def test_length_growth_slope_and_window():
     kk = np.maximum(k, 1).astype(float)
     V = np.clip(kk, 10, 60) ** 1.2
     g3 = co.length_growth(k, V ** (1 / 3), V=V)
-    assert g3["source"].startswith("growth stage")
+    assert g3["source"].startswith("fast growth")
     assert g3["window"][0] == pytest.approx(10, rel=0.05)
     assert g3["window"][1] == pytest.approx(60, rel=0.05)
     assert g3["fit"].slope == pytest.approx(0.4, abs=0.02)

@@ -67,17 +67,14 @@ def test_a_new_unit_must_be_given_a_floor(tmp_path):
 
 
 def test_the_package_graph():
-    """The script runs on the repository in well under a second, and the layers
-    of everything below experiments/ hold: no cycle, no upward or sideways
-    arrow among them."""
+    """The script runs on the repository in well under a second and finds no
+    cycle and no upward or sideways arrow anywhere in the package."""
     r = subprocess.run([sys.executable, str(SCRIPT)], capture_output=True, text=True,
                        timeout=60)
-    assert r.returncode in (0, 1), r.stderr
+    assert r.returncode == 0, r.stdout + r.stderr
     assert "floors, low to high" in r.stdout and "unit cycles: none" in r.stdout
     g = _load()
     mods = g.module_graph(REPO / "tiheap")
     up, side, unplaced = g.arrows(mods)
-    below = [x for x in up + side if not x.startswith("experiments ")]
-    assert below == [] and unplaced == []
-    assert [c for c in g.cycles(mods)
-            if not all(m.startswith("tiheap.experiments.") for m in c)] == []
+    assert up == [] and side == [] and unplaced == []
+    assert g.cycles(mods) == []

@@ -60,8 +60,9 @@ sites). R = 2 pi / q1. A uniform layer (S = 0 in every shell) has q1 = 0.0
 
 Growth exponent of R (`length_growth`): the least-squares slope of ln R
 against ln k over a stated window of shakes [k_lo, k_hi] (inclusive); by
-default the growth stage [k0, ks] of the stage fit of V(k) (tiheap.analysis
-stages) when V is given, else every k >= 1. With one length scale and
+default the fast growth [k0, k1] of the growth-stage fit of V(k)
+(tiheap.analysis.growth, the stage whose exponent is z) when V is given,
+else every k >= 1. With one length scale and
 l = V^(1/3) proportional to R, the slope is z / 3.
 
 Scaling collapse (`scaling_collapse`)
@@ -108,6 +109,7 @@ from scipy import ndimage
 
 from ..params import QUANTA_PER_GRAIN
 from .fits import LinearFit, linear_fit
+from .growth import fit_growth
 
 __all__ = [
     "DEFAULT_COLLAPSE_WINDOW",
@@ -386,14 +388,13 @@ def length_growth(k: ArrayLike, R: ArrayLike, window: tuple[float, float] | None
                   V: ArrayLike | None = None, k_V: ArrayLike | None = None) -> dict[str, Any]:
     """Growth exponent of R(k): slope of ln R against ln k over the window.
 
-    `window` = (k_lo, k_hi), inclusive. Default: the growth stage [k0, ks]
-    (ks = the last shake when unsaturated) of `fit_stages(k_V, V)` if V is
-    given (k_V defaults to 0..len(V)-1), else every k >= 1. Points with
+    `window` = (k_lo, k_hi), inclusive. Default: the fast growth [k0, k1]
+    (k1 = the last shake when the growth lasts to it) of the growth-stage fit
+    `fit_growth(k_V, V)` if V is given (k_V defaults to 0..len(V)-1), the
+    stage whose exponent is z; else every k >= 1. Points with
     R not finite or k < 1 are dropped. Returns {"fit": LinearFit | None,
     "window": (k_lo, k_hi), "n": points used, "source": how the window was chosen}.
     """
-    from .stages import fit_stages
-
     k = np.asarray(k, dtype=np.float64)
     R = np.asarray(R, dtype=np.float64)
     source = "given"
@@ -401,10 +402,10 @@ def length_growth(k: ArrayLike, R: ArrayLike, window: tuple[float, float] | None
         if V is not None:
             Va = np.asarray(V, dtype=np.float64)
             kv = np.arange(Va.size) if k_V is None else np.asarray(k_V, dtype=np.float64)
-            sf = fit_stages(kv, Va)
+            sf = fit_growth(kv, Va)
             if sf.grew:
-                window = (sf.k0, sf.ks if sf.ks is not None else float(kv.max()))
-                source = "growth stage of V (fit_stages)"
+                window = (sf.k0, sf.k1 if sf.k1 is not None else float(kv.max()))
+                source = "fast growth of V (fit_growth: k0 to k1)"
         if window is None:
             window = (1.0, float(np.max(k)) if k.size else 1.0)
             source = "all k >= 1"
@@ -632,9 +633,9 @@ def ensemble_coarsening(obs, ds, gamma: float, *, seed_dim: str = "seed",
     - l(k) = V(k)^(1/3) at the snapshot shakes, geometric mean over seeds.
     - one-scale test: the ratio R_ens / l, and the slope of ln R_ens against
       ln l over the collapse snapshots (1 when the two lengths are proportional).
-    - growth: the stage fit of the ensemble mean ln V (`fit_stages` on the
-      geometric-mean V) gives z and the growth stage [k0, ks]; R's exponent is
-      fitted over the snapshots inside it (`length_growth`), compared with z/3.
+    - growth: the growth-stage fit of the ensemble mean ln V (`fit_growth` on
+      the geometric-mean V) gives z and the fast growth [k0, k1]; R's exponent
+      is fitted over the snapshots inside it (`length_growth`), compared with z/3.
     - collapse: the snapshots after the onset (k >= k0 of the stage fit, k >= 1)
       with R_ens <= r_max_fraction L (or the shakes `collapse_ks`), both
       normalisations; ``early``: the same measure over the snapshots
@@ -646,7 +647,6 @@ def ensemble_coarsening(obs, ds, gamma: float, *, seed_dim: str = "seed",
     - census: heaps, gas_fraction and mean_heap_mass, mean and standard error
       over seeds at each snapshot.
     """
-    from .stages import fit_stages
 
     o = obs.sel(gamma=gamma)
     L = int(obs.attrs["L"])
@@ -667,7 +667,7 @@ def ensemble_coarsening(obs, ds, gamma: float, *, seed_dim: str = "seed",
     l_gm, l_se = _gm(l_runs)
     Vgm = np.exp(np.nanmean(np.log(V), axis=0))
     good = np.isfinite(Vgm)
-    sf = fit_stages(kV[good], Vgm[good])
+    sf = fit_growth(kV[good], Vgm[good])
     growth = length_growth(ks, R_ens, V=Vgm[good], k_V=kV[good])
     k0 = sf.k0 if sf.grew and sf.k0 is not None else math.inf
     small = R_ens <= r_max_fraction * L
@@ -717,7 +717,7 @@ def ensemble_coarsening(obs, ds, gamma: float, *, seed_dim: str = "seed",
         "R_runs_gm": R_gm.tolist(), "R_runs_lnerr": R_se.tolist(),
         "l_gm": l_gm.tolist(), "l_lnerr": l_se.tolist(),
         "R_over_l": (R_ens / l_gm).tolist(),
-        "stage_fit": {"k0": sf.k0, "z": sf.z, "ks": sf.ks, "grew": sf.grew,
+        "stage_fit": {"k0": sf.k0, "z": sf.z, "k1": sf.k1, "ks": sf.ks, "grew": sf.grew,
                       "saturated": sf.saturated},
         "R_growth": {"fit": _fit_dict(gfit), "window": list(growth["window"]),
                      "n": growth["n"], "source": growth["source"],

@@ -224,14 +224,14 @@ def evidence(stores: Sequence[str | Path], out: str | Path, *,
     the last three snapshot shakes with k >= 1) and ``coarsening.json`` in `out`;
     with `detail_Ls`, the per-store figures only for those lattice sizes (the
     numbers for all). Returns the JSON's content."""
-    import tiheap
+    from ..sweep.dataset import open_sweep
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summary: dict[str, Any] = {"definitions": "docs/coarsening.md", "stores": {}}
     by_L: dict[int, list[dict[str, Any]]] = {}
     for store in stores:
-        ds = tiheap.open_sweep(store)
+        ds = open_sweep(store)
         obs, masses = co.snapshot_observables(ds)
         L = int(obs.attrs["L"])
         tag = f"L{L}"
