@@ -14,7 +14,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ["fig1_morphology", "fig2_depinning", "fig3_coarsening", "fig4_growth_exponent",
-           "fig5_onset", "fig6_predictability", "fig7_onset_distribution"]
+           "fig5_onset", "fig6_predictability", "fig7_onset_distribution",
+           "fig8_structure_factor_gamma7", "fig8_structure_factor_gamma10", "fig9_census",
+           "fig10_lengths"]
 
 
 def strict_json(path: Path):
@@ -64,6 +66,10 @@ def test_report_numbers_are_defined_and_strict_json(quick):
     o = res["onset"]
     assert len(o["rows"]) == 4 and all(len(r["k0_runs"]) == 4 for r in o["rows"])
     assert (o["change"] is None) == (o["change_error"] is not None)
+    st = res["structure"]
+    assert [r["gamma"] for r in st["by_gamma"]] == [6.0, 10.0, 14.0]
+    assert all(r["heaps_last"] >= 0 and 0 <= r["gas_fraction_last"] <= 1
+               for r in st["by_gamma"])
     md = (quick / "report.md").read_text()
     assert "gamma_0" in md and "z(gamma)" in md and "Finite size" in md
 

@@ -44,6 +44,10 @@ DEFINITIONS = """\
   power law, flat) of the mean of ln V, kept for comparison; its z averages
   the fast growth with the slow merging after it and so depends on K.
 * Onset spread: std_log10_k0 and iqr_log10_k0 over the runs that grew.
+* R_exponent (sweeps over gamma and seeds with snapshots): the slope of
+  ln R against ln k, R = 2 pi / q1 of the seed-averaged S(q) of the
+  snapshots, over the fast growth of the mean V; R_z_over_3 is z/3 of that
+  fit: with one length scale the two agree (docs/coarsening.md).
 * Across gamma (gamma an axis with >= 2 values): z_fit, the least-squares
   line z = intercept + slope * gamma of the per-run medians of z;
   log10k0_fit, log10 k0 = intercept + slope * log10 gamma (median k0).
@@ -220,12 +224,38 @@ def _analyze_sweep(ds: Any, n_boot: int, seed: int) -> dict[str, Any]:
                                    damage.flat, strict=True) if d}
     else:
         res["damaged_runs"] = {}
+    _length_exponents(ds, rows, group_axes)
     if "gamma" in group_axes and len(axes["gamma"]) >= 2:
         res["gamma_fits"] = _gamma_fits(rows, group_axes, axes, n_boot, seed)
     for row in rows:
         del row["_k0_runs"]
         row.pop("_K", None)
     return res
+
+
+def _length_exponents(ds: Any, rows: list[dict], group_axes: list[str]) -> None:
+    """R = 2 pi / q1's exponent over the fast growth beside z, from the snapshots
+    (docs/coarsening.md), for sweeps over gamma and seeds only; None otherwise."""
+    for row in rows:
+        row.update(R_exponent=None, R_exponent_err=None, R_z_over_3=None)
+    if group_axes != ["gamma"] or "snapshots" not in ds:
+        return
+    from ..analysis import coarsening as co  # lazy: SciPy, and only when snapshots exist
+
+    try:
+        obs, _ = co.snapshot_observables(ds, keep_masses=False)
+    except (ValueError, KeyError):
+        return
+    for row in rows:
+        if row["error"] is not None:
+            continue
+        try:
+            g = co.ensemble_coarsening(obs, ds, float(row["coords"]["gamma"]))["R_growth"]
+        except (ValueError, KeyError, IndexError):
+            continue
+        if g["fit"]:
+            row.update(R_exponent=g["fit"]["slope"], R_exponent_err=g["fit"]["slope_err"])
+        row["R_z_over_3"] = g["z_over_3"]
 
 
 def _gamma_fits(rows: list[dict], group_axes: list[str], axes: dict, n_boot: int,
@@ -371,7 +401,7 @@ def format_table(res: Mapping[str, Any]) -> str:
     widths = [max(8, len(a)) for a in gax]
     head = [f"{a:>{w}}" for a, w in zip(gax, widths, strict=True)]
     cols = [("runs", 6), ("k0", 8), ("+-", 7), ("z", 7), ("+-", 7), ("k1", 8), ("ks", 8),
-            ("grew", 6), ("iqr_lgk0", 8), ("z_3piece", 8)]
+            ("grew", 6), ("iqr_lgk0", 8), ("z_3piece", 8), ("R_exp", 7), ("z/3", 6)]
     head += [f"{c:>{w}}" for c, w in cols]
     lines.append(" ".join(head))
     lines.append("-" * len(lines[-1]))
@@ -380,7 +410,8 @@ def format_table(res: Mapping[str, Any]) -> str:
         parts.append(f"{row['n_complete']}/{row['n_runs']}".rjust(6))
         three = row.get("three_piece") or {}
         vals = (row["k0"], row["k0_err"], row["z"], row["z_err"], row["k1"], row["ks"],
-                row["frac_grew"], row["iqr_log10_k0"], three.get("z"))
+                row["frac_grew"], row["iqr_log10_k0"], three.get("z"), row.get("R_exponent"),
+                row.get("R_z_over_3"))
         for (name, w), v in zip(cols[1:], vals, strict=True):
             parts.append(_cell(v, w, 3 if name in ("+-", "grew") else 4))
         text = " ".join(parts)

@@ -151,6 +151,25 @@ def write_report(out: Path, rep, definitions: str) -> None:
                   f"{'' if v['smallest_L'] else format(v['needs_L_above'], '.0f') + ')'} |"
                   for g, v in fs["gas_hops_below_half_L"].items()]
         lines.append("")
+    st = r.get("structure")
+    if st:
+        lines += ["## Coarsening beyond V (fig8_structure_factor_*, fig9_census, fig10_lengths)",
+                  "", "From the saved snapshots (definitions: docs/coarsening.md). R = 2 pi / "
+                  "q1; its exponent over the fast growth against z/3 (one length scale: "
+                  "equal); the collapse spread of S(q/q1) normalised by its variance "
+                  "against the split-half sampling floor; R/l over the last snapshots.", "",
+                  "| gamma | R exponent | z/3 | collapse spread | floor | R/l (late) | "
+                  "heaps (last) | gas fraction (last) |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for row in st["by_gamma"]:
+            late = row["R_over_l_late"]
+            lines.append(
+                f"| {row['gamma']:g} | {fmt(row['R_exponent'], row['R_exponent_err'])} | "
+                f"{fmt(row['z_over_3'])} | {fmt(row['collapse_spread'], digits=2)} | "
+                f"{fmt(row['collapse_noise'], digits=2)} | "
+                f"{', '.join(fmt(v) for v in late) if late else 'n/a'} | "
+                f"{fmt(row['heaps_last'])} | {fmt(row['gas_fraction_last'], digits=2)} |")
+        lines.append("")
     o = r.get("onset")
     if o and o["change"] is None:
         lines += ["## 6. Predictability", "", f"No change-point fit: {o['change_error']}", ""]

@@ -125,7 +125,7 @@ def reproduce(out: Path, quick: bool = False, workers: int | None = None,
     report.results["mode"] = name
     with dask.config.set(DASK_CONFIG), _client(workers, scheduler) as client:
         ctx = _Ctx(out, sizes, client, progress, report)
-        for part in (_morphology, _coarsening, _onset, _depinning):
+        for part in (_morphology, _coarsening, _structure, _onset, _depinning):
             t = time.perf_counter()
             part(ctx)
             report.wall_s[part.__name__.strip("_")] = time.perf_counter() - t
@@ -301,6 +301,53 @@ def _finite_size(by_L: dict[str, Any], sz: Sizes, p0) -> dict[str, Any]:
             "criterion": "the smallest L whose value agrees with the value at every larger "
                          "L within 2 combined errors (errors: half the 68% bootstrap "
                          "interval of the median over the same seeds)"}
+
+
+def _structure(ctx: _Ctx) -> None:
+    """Issue #13's figures from the saved snapshots: S(q, k) and its collapse at
+    gamma = 7 (the morphology run) and 10 (the study L), N(k) and the gas
+    fraction for every coarsening gamma, and R against V^(1/3)."""
+    from ..analysis import coarsening as co
+    from ..sweep.dataset import open_sweep
+    from . import coarsening_figures as cf
+
+    sz = ctx.sizes
+    stores = ctx.out / "stores"
+    ds = open_sweep(stores / f"coarsening_L{sz.study_L}.zarr")
+    obs, _ = co.snapshot_observables(ds, keep_masses=False)
+    gammas = [float(g) for g in obs["gamma"].values]
+    results = [co.ensemble_coarsening(obs, ds, g) for g in gammas]
+    figs = [cf.fig_census(ctx.out / "fig9_census.png", results,
+                          title=f"L = {sz.study_L}, mean over seeds"),
+            cf.fig_lengths(ctx.out / "fig10_lengths.png", results,
+                           title=f"L = {sz.study_L}: R = 2 pi / q1 against l = V^(1/3)")]
+    shown = [(f"L = {sz.study_L}", r) for r in results if r["gamma"] == 10.0]
+    dm = open_sweep(stores / "morphology.zarr")
+    om, _ = co.snapshot_observables(dm, keep_masses=False)
+    shown.insert(0, (f"L = {sz.morph_L}, one run", co.ensemble_coarsening(om, dm, 7.0)))
+    for where, r in shown:
+        figs.append(cf.fig_structure_factor(
+            ctx.out / f"fig8_structure_factor_gamma{r['gamma']:g}.png", r["q"], r["S_ens"],
+            r["k"], collapse_ks=r["collapse"]["ks"], noise=r["collapse"]["noise_split_half"],
+            title=f"gamma = {r['gamma']:g}, {where}"))
+
+    def summary(r: dict[str, Any]) -> dict[str, Any]:
+        g = r["R_growth"]
+        return {"gamma": r["gamma"], "L": r["L"], "seeds": r["seeds"],
+                "R_exponent": g["fit"]["slope"] if g["fit"] else None,
+                "R_exponent_err": g["fit"]["slope_err"] if g["fit"] else None,
+                "z_over_3": g["z_over_3"], "R_window": g["window"],
+                "collapse_spread": r["collapse"]["spread_variance"],
+                "collapse_noise": r["collapse"]["noise_split_half"],
+                "R_over_l_late": r["late"]["R_over_l"],
+                "R_over_l_late_rel_spread": r["late"]["R_over_l_rel_spread"],
+                "heaps_last": r["census"]["heaps"][-1],
+                "gas_fraction_last": r["census"]["gas_fraction"][-1]}
+
+    ctx.report.results["structure"] = {
+        "definitions": "docs/coarsening.md", "figures": [p.name for p in figs],
+        "by_gamma": [summary(r) for r in results],
+        "gamma7_morphology": summary(shown[0][1])}
 
 
 def _onset(ctx: _Ctx) -> None:
