@@ -7,7 +7,9 @@ once and caches)."""
 from __future__ import annotations
 
 import importlib
+import math
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -163,8 +165,26 @@ def test_numba_result_does_not_depend_on_threads(nb):
 
 
 def test_seconds_per_shake(impl):
+    # A difference of two timings of tiny runs: on a loaded machine noise can
+    # exceed one shake's cost and make it slightly negative, so only its
+    # magnitude is checked here; the arithmetic is checked below.
     t = impl.seconds_per_shake(8, GAMMA, 1, 2, threads=1)
-    assert 0.0 < t < 30.0
+    assert math.isfinite(t) and abs(t) < 30.0
+
+
+def test_seconds_per_shake_is_the_difference_per_shake():
+    from tiheap.baselines import common
+
+    calls = []
+
+    def fake_run(L, gamma, shakes, seed=0, threads=None):
+        calls.append(shakes)
+        time.sleep(0.02 * shakes)
+        return np.zeros((L, L))
+
+    t = common.seconds_per_shake(fake_run, 8, GAMMA, 2, 7)
+    assert calls == [1, 2, 7]  # warm-up, first, last
+    assert 0.015 < t < 0.2  # 0.02 s per shake, plus whatever the machine adds
 
 
 def test_unknown_parameter_is_refused():

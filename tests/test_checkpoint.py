@@ -67,17 +67,24 @@ def assert_same_run(a: Path, b: Path) -> None:
 
 @pytest.mark.parametrize("trial", range(2))
 def test_sigkill_and_resume_is_bit_identical(tmp_path, reference_run, trial):
-    out = tmp_path / "run"
-    proc = subprocess.Popen(tiheap_cmd(*RUN, "--checkpoint-every", "2", "--out", str(out)),
-                            env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.time() + 120
-    while current_k(out) < 4 and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.02)
-    assert proc.poll() is None, "run finished before it could be killed; make it longer"
-    time.sleep(random.Random(trial).uniform(0.0, 0.3))  # a random moment mid-shake
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    k_killed = current_k(out)
+    # A random moment mid-run; on a loaded machine the rest of the run can
+    # finish within that moment, so a try that comes too late is made again
+    # with a shorter wait (never skipped: one try must kill the run mid-way).
+    rng = random.Random(trial)
+    for attempt in range(4):
+        out = tmp_path / f"run{attempt}"
+        proc = subprocess.Popen(tiheap_cmd(*RUN, "--checkpoint-every", "2", "--out", str(out)),
+                                env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        deadline = time.time() + 120
+        while current_k(out) < 4 and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.02)
+        assert proc.poll() is None, "run finished before it could be killed; make it longer"
+        time.sleep(rng.uniform(0.0, 0.3) / 4**attempt)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        k_killed = current_k(out)
+        if k_killed < 40:
+            break
     assert 4 <= k_killed < 40
     r = run("resume", str(out), "--threads", "1")
     assert r.returncode == 0, r.stderr
