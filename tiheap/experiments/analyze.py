@@ -356,7 +356,11 @@ def _cell(v: Any, width: int, digits: int = 4) -> str:
     x = _num(v)
     if not math.isfinite(x):
         return f"{'-':>{width}}"
-    return f"{x:>{width}.{digits}g}"
+    text = f"{x:.{digits}g}"
+    while len(text) > width and digits > 1:  # keep the table's columns aligned
+        digits -= 1
+        text = f"{x:.{digits}g}"
+    return f"{text:>{width}}"
 
 
 def _line_text(name: str, lf: Mapping[str, Any] | None, x: str) -> str:
@@ -401,7 +405,7 @@ def format_table(res: Mapping[str, Any]) -> str:
     widths = [max(8, len(a)) for a in gax]
     head = [f"{a:>{w}}" for a, w in zip(gax, widths, strict=True)]
     cols = [("runs", 6), ("k0", 8), ("+-", 7), ("z", 7), ("+-", 7), ("k1", 8), ("ks", 8),
-            ("grew", 6), ("iqr_lgk0", 8), ("z_3piece", 8), ("R_exp", 7), ("z/3", 6)]
+            ("grew", 6), ("iqr_lgk0", 8), ("z_3piece", 8), ("R_exp", 7), ("z/3", 7)]
     head += [f"{c:>{w}}" for c, w in cols]
     lines.append(" ".join(head))
     lines.append("-" * len(lines[-1]))

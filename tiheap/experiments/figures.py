@@ -107,8 +107,8 @@ def fig3_coarsening(out: Path, c: dict) -> Path:
                 ax.plot([kq], [np.exp(np.interp(math.log(kq), np.log(k[use]), mean))], mk,
                         color=line.get_color(), ms=6)
     ax.set(xscale="log", yscale="log", xlabel="shake k", ylabel="V = l^3",
-           title=f"Coarsening, L = {st['L']}, mean ln V of {st['seeds']} runs\n(band: +-1 "
-                 "s.e.; v: median onset k0, ^: median end of fast growth k1)")
+           title=f"Coarsening, L = {st['L']}, mean ln V of {st['seeds']} runs\nband: +-1 s.e.; "
+                 "v: onset k0; ^: end of fast growth k1 (medians)")
     ax.legend(fontsize=8)
     return _save(fig, out / "fig3_coarsening.png")
 

@@ -26,8 +26,8 @@ Definitions (each also in report.json under "definitions"):
   mean over seeds, its error from seed scatter and bracket).
 * Finite size: the same fits at each L, on the first `fs_seeds` seeds at
   every L (the same seeds everywhere); a quantity has converged at the
-  smallest L whose value agrees with its value at every larger L within
-  twice their combined errors. The gas hop bound: a site emptied of grains rebounds with
+  smallest L from which on its values at every pair of L agree within twice
+  their combined errors. The gas hop bound: a site emptied of grains rebounds with
   alpha(0) = n0sq / n1sq, so its hops reach Rmax = xi (alpha(0) gamma)^2; the
   smallest L listed for a gamma is the smallest L of the preset with Rmax < L/2.
 * gamma_c: `tiheap.analysis.predictability.onset_change`.
@@ -283,12 +283,13 @@ def _finite_size(by_L: dict[str, Any], sz: Sizes, p0) -> dict[str, Any]:
                 r = by_L[str(L)]["fs"]["rows"][i][q]
                 vals.append((L, r["median"], r["err"]))
             conv = None
-            for j, (L, a, ea) in enumerate(vals[:-1]):
-                later = vals[j + 1:]
-                if None in (a, ea) or any(None in (b, eb) for _, b, eb in later):
+            for j in range(len(vals) - 1):
+                tail = vals[j:]
+                if any(None in (a, ea) for _, a, ea in tail):
                     continue
-                if all(abs(a - b) <= 2.0 * math.hypot(ea, eb) for _, b, eb in later):
-                    conv = L
+                if all(abs(a - b) <= 2.0 * math.hypot(ea, eb)
+                       for i, (_, a, ea) in enumerate(tail) for _, b, eb in tail[i + 1:]):
+                    conv = vals[j][0]
                     break
             table.append({"quantity": q, "gamma": g, "values": vals, "converged_at_L": conv})
     gas = {}
@@ -298,8 +299,8 @@ def _finite_size(by_L: dict[str, Any], sz: Sizes, p0) -> dict[str, Any]:
         gas[f"{g:g}"] = {"Rmax": R, "smallest_L": ok[0] if ok else None,
                          "needs_L_above": 2 * R}
     return {"Ls": Ls, "table": table, "gas_hops_below_half_L": gas,
-            "criterion": "the smallest L whose value agrees with the value at every larger "
-                         "L within 2 combined errors (errors: half the 68% bootstrap "
+            "criterion": "the smallest L from which on the values at all pairs of L agree "
+                         "within 2 combined errors (errors: half the 68% bootstrap "
                          "interval of the median over the same seeds)"}
 
 
