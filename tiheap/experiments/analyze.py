@@ -9,12 +9,15 @@ into analysis.json) states what every number means.
 from __future__ import annotations
 
 import math
+import sys
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..analysis import coarsening as co
 from ..analysis import ensemble_fit, fit_growth, fit_stages, gamma_trends, growth_ensemble
 from ..analysis.ensemble import EnsembleFit
 from ..analysis.growth import GROWTH_QUANTITIES
@@ -240,8 +243,6 @@ def _length_exponents(ds: Any, rows: list[dict], group_axes: list[str]) -> None:
         row.update(R_exponent=None, R_exponent_err=None, R_z_over_3=None)
     if group_axes != ["gamma"] or "snapshots" not in ds:
         return
-    from ..analysis import coarsening as co  # lazy: SciPy, and only when snapshots exist
-
     try:
         obs, _ = co.snapshot_observables(ds, keep_masses=False)
     except (ValueError, KeyError):
@@ -332,7 +333,7 @@ def analyze(path: str | Path, *, n_boot: int = DEFAULT_N_BOOT, seed: int = 0,
     directory; the path written is under the key ``json``. A path that is
     neither a store nor a run directory is a UserError.
     """
-    from ..sweep.dataset import open_sweep
+    from ..sweep.dataset import open_sweep  # lazy: zarr and xarray only when reading
 
     if n_boot < 0:
         raise UserError(f"the number of bootstrap resamples must be >= 0, got {n_boot}")
@@ -451,10 +452,7 @@ def analyze_command(path: str | Path, json_path: str | Path | None = None,
     A damaged run is one line on stderr (``tiheap: warning: run ... is
     damaged (...)``), not Python's two-line warning format.
     """
-    import sys
-    import warnings
-
-    from ..sweep.dataset import DamagedRunWarning
+    from ..sweep.dataset import DamagedRunWarning  # lazy: as in `analyze`
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", DamagedRunWarning)

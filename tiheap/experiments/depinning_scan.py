@@ -67,6 +67,8 @@ def evaluate_runs(runs: Sequence[dict[str, Any]], factor: float = DEFAULT_FACTOR
     Runs inside a Dask worker or in-process; initialises Taichi on the CPU if
     needed (the task's first call pays for it).
     """
+    # Lazy: a Batch starts Taichi; the scan's driver (and its tests with a fake
+    # submit) must not.
     from ..batch import Batch
     from ..params import Params
 

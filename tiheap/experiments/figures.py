@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..analysis import mean_field_gamma0
+
 
 def _plt():
     import matplotlib
@@ -71,8 +73,6 @@ def fig2_depinning(out: Path, d: dict) -> Path:
                 fmt="o", capsize=3, label=f"measured (L = {d['L']}, K = {d['shakes']}, mean "
                 f"of {d['seeds']} seeds; dots: seeds)")
     x = np.geomspace(min(r["nbar"] for r in d["rows"]), max(r["nbar"] for r in d["rows"]), 100)
-    from ..analysis import mean_field_gamma0
-
     ax.plot(x, mean_field_gamma0(x), "-", label="mean field, uniform layer")
     ax.plot(x, mean_field_gamma0(0.9 * x), ":", label="mean field at the thinnest site, "
             "nbar (1 - delta)")

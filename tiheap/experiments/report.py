@@ -9,6 +9,7 @@ from typing import Any
 
 from ..output.files import atomic_write
 from ..output.jsonio import to_jsonable, write_json
+from .analyze import DEFINITIONS
 
 
 def _ok(x: Any) -> bool:
@@ -77,8 +78,6 @@ def answers(r: dict[str, Any]) -> list[tuple[str, str, str]]:
 def write_report(out: Path, rep, definitions: str) -> None:
     """Write report.json (strict JSON) and report.md into `out`; `definitions`
     (reproduce's own) go into report.json beside the analysis ones."""
-    from .analyze import DEFINITIONS
-
     data = asdict(rep)
     data["definitions"] = {"analysis": DEFINITIONS, "reproduce": definitions}
     write_json(to_jsonable(data), out / "report.json")

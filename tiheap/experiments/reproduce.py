@@ -35,7 +35,9 @@ Definitions (each also in report.json under "definitions"):
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -43,7 +45,25 @@ from typing import Any
 
 import numpy as np
 
+from ..analysis import (
+    coarsening as co,
+)
+from ..analysis import (
+    ensemble_fit,
+    gamma_trends,
+    growth_ensemble,
+    loglog_slope,
+    mean_field_gamma0,
+    onset_change,
+)
+from ..analysis.growth import GROWTH_QUANTITIES
 from ..errors import UserError
+from ..params import Params
+from ..provenance import __version__
+from . import coarsening_figures as cf
+from . import figures
+from .depinning_scan import evaluate_runs, scan_thresholds
+from .report import write_report
 
 MORPHOLOGY_K = (5, 10, 15, 30, 50)
 COARSENING_GAMMAS = (6.0, 8.0, 10.0, 12.0, 14.0)
@@ -110,9 +130,10 @@ def reproduce(out: Path, quick: bool = False, workers: int | None = None,
         raise UserError("reproduce draws its figures with matplotlib, which is not "
                         "installed: pip install 'tiheap[plots]' (or pip install "
                         "matplotlib)") from None
-    import dask  # lazy: a Dask import costs ~1 s and analysis users do not need it
+    # Lazy: Dask and the sweep runner cost ~1 s to import, and `tiheap analyze`
+    # users who only read this module's sizes need neither.
+    import dask
 
-    from ..provenance import __version__
     from ..sweep.runner import DASK_CONFIG
 
     name = preset or ("quick" if quick else "study")
@@ -130,12 +151,8 @@ def reproduce(out: Path, quick: bool = False, workers: int | None = None,
             part(ctx)
             report.wall_s[part.__name__.strip("_")] = time.perf_counter() - t
     t = time.perf_counter()
-    from . import figures
-
     figures.draw_all(out, report)
     report.wall_s["figures"] = time.perf_counter() - t
-    from .report import write_report
-
     write_report(out, report, __doc__ or "")
     return report
 
@@ -150,6 +167,7 @@ class _Ctx:
 
     def sweep(self, name: str, base: dict, axes: dict, snapshots: dict | None = None):
         """Run (or resume) one sweep into stores/<name>.zarr and open it."""
+        # Lazy, as in `reproduce`: the sweep modules pull in Dask and zarr.
         from ..sweep.dataset import open_sweep
         from ..sweep.runner import run_sweep
         from ..sweep.spec import parse_spec
@@ -173,10 +191,7 @@ class _client:
         self._stack = None
 
     def __enter__(self):
-        import contextlib
-        import os
-
-        from distributed import Client
+        from distributed import Client  # lazy: see `reproduce`
 
         from ..sweep.runner import client_kwargs, local_cluster
 
@@ -221,10 +236,6 @@ def gas_hop_range(gamma: float, xi: float = 5.959, n0sq: float = 1 / 3,
 
 
 def _coarsening(ctx: _Ctx) -> None:
-    from ..analysis import gamma_trends, growth_ensemble
-    from ..analysis.growth import GROWTH_QUANTITIES
-    from ..params import Params
-
     sz = ctx.sizes
     p0 = Params()
     by_L: dict[str, Any] = {}
@@ -264,8 +275,6 @@ def _coarsening(ctx: _Ctx) -> None:
 
 
 def _three_piece(k: np.ndarray, V: np.ndarray, n_boot: int) -> dict[str, Any]:
-    from ..analysis import ensemble_fit
-
     f = ensemble_fit(k, V, n_boot=min(40, n_boot), seed=0)
     return {q: {"mean_fit": f[q].mean_fit, "mean_fit_se": f[q].mean_fit_se,
                 "median": f[q].median} for q in ("k0", "z", "ks")}
@@ -308,9 +317,7 @@ def _structure(ctx: _Ctx) -> None:
     """Issue #13's figures from the saved snapshots: S(q, k) and its collapse at
     gamma = 7 (the morphology run) and 10 (the study L), N(k) and the gas
     fraction for every coarsening gamma, and R against V^(1/3)."""
-    from ..analysis import coarsening as co
-    from ..sweep.dataset import open_sweep
-    from . import coarsening_figures as cf
+    from ..sweep.dataset import open_sweep  # lazy: zarr and xarray, as in _Ctx.sweep
 
     sz = ctx.sizes
     stores = ctx.out / "stores"
@@ -352,8 +359,6 @@ def _structure(ctx: _Ctx) -> None:
 
 
 def _onset(ctx: _Ctx) -> None:
-    from ..analysis import growth_ensemble, onset_change
-
     sz = ctx.sizes
     ds = ctx.sweep(f"onset_L{sz.onset_L}", {"L": sz.onset_L, "shakes": sz.onset_shakes},
                    {"gamma": list(sz.onset_gammas), "seeds": sz.onset_seeds}, {"log": 4})
@@ -381,10 +386,6 @@ def _onset(ctx: _Ctx) -> None:
 
 
 def _depinning(ctx: _Ctx) -> None:
-    from ..analysis import loglog_slope, mean_field_gamma0
-    from ..params import Params
-    from .depinning_scan import evaluate_runs, scan_thresholds
-
     sz = ctx.sizes
     client = ctx.client
     n_workers = max(1, len(client.scheduler_info().get("workers", {})))

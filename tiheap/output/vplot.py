@@ -1,8 +1,9 @@
 """V.png: a run's V(k) on log-log axes with its stage fit drawn over it.
 
-The fit is `tiheap.analysis.stages.fit_stages(k, V)` (what `analyze` reports
-for a run directory): the early level up to the onset k0, the power law
-V ~ k^z, and the saturation from ks when there is one, each marked.
+The fit is `tiheap.analysis.growth.fit_growth(k, V)` (what `analyze` reports
+for a run directory): the early level up to the onset k0, the fast growth
+V ~ k^z up to k1, then the slower crossover and the saturation from ks when
+the fit has them, each break marked.
 matplotlib is optional (the extra ``plots``): without it `write_run_plot`
 draws nothing and says so in one line. Drawn on a bare `Figure` (Agg), so no
 pyplot state and no display are involved.
@@ -38,7 +39,7 @@ def draw_v(k: Sequence[float], V: Sequence[float], out: str | Path, title: str =
     data alone, saying so. Raises ImportError without matplotlib."""
     from matplotlib.figure import Figure  # optional, and ~0.5 s to import
 
-    from ..analysis.stages import fit_stages
+    from ..analysis.growth import fit_growth
 
     k = np.asarray(k, dtype=np.float64)
     V = np.asarray(V, dtype=np.float64)
@@ -53,7 +54,7 @@ def draw_v(k: Sequence[float], V: Sequence[float], out: str | Path, title: str =
     if first.size:
         ax.axhline(V[first[0]], color="0.55", lw=0.9, ls=":", label="V(0)")
     try:
-        fit = fit_stages(k[ok], V[ok])
+        fit = fit_growth(k[ok], V[ok])
     except ValueError as e:
         fit = None
         ax.text(0.02, 0.97, f"no stage fit: {e}", transform=ax.transAxes, va="top",
@@ -62,12 +63,15 @@ def draw_v(k: Sequence[float], V: Sequence[float], out: str | Path, title: str =
         kk = np.geomspace(k[ok].min(), k[ok].max(), 400)
         if fit.grew:
             label = f"stage fit: k0 = {fit.k0:.3g}, z = {fit.z:.3g}"
+            if fit.k1 is not None and fit.k1 != fit.ks:
+                label += f", k1 = {fit.k1:.3g}"
             if fit.ks is not None:
                 label += f", ks = {fit.ks:.3g}"
         else:
             label = "stage fit: no growth"
         ax.plot(kk, fit.predict(kk), "-", color="C3", lw=1.6, label=label)
-        for kx, name in ((fit.k0, "k0"), (fit.ks, "ks")):
+        k1 = fit.k1 if fit.k1 != fit.ks else None
+        for kx, name in ((fit.k0, "k0"), (k1, "k1"), (fit.ks, "ks")):
             if kx is not None:
                 ax.axvline(kx, color="C3", lw=0.8, ls="--")
                 ax.annotate(name, (kx, 1.0), xycoords=("data", "axes fraction"),
