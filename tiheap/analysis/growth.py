@@ -72,7 +72,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .ensemble import EnsembleFit, ensemble
-from .stages import DEFAULT_MIN_RISE
+from .stages import DEFAULT_MIN_RISE, _prepare  # the same input checks as fit_stages
 
 __all__ = ["GROWTH_QUANTITIES", "MODELS", "GrowthFit", "fit_growth", "growth_ensemble"]
 
@@ -235,22 +235,6 @@ def _fit_model(x, y, w, name, n_grid, min_points, min_plateau):
         step *= 2.0 / (_ZOOM_N - 1) * 1.5
     rss, coef = _solve(x, y, w, t_best[None, :], saturated, crossover, min_points, min_plateau)
     return t_best, coef[0], float(rss[0])
-
-
-def _prepare(k: ArrayLike, V: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-    ka = np.asarray(k, dtype=np.float64).ravel()
-    va = np.asarray(V, dtype=np.float64).ravel()
-    if ka.shape != va.shape:
-        raise ValueError(f"k and V differ in length: {ka.size} vs {va.size}")
-    use = np.isfinite(ka) & (ka >= 1.0)
-    ka, va = ka[use], va[use]
-    if not (np.all(np.isfinite(va)) and np.all(va > 0.0)):
-        raise ValueError("V must be finite and > 0 at every fitted shake (k >= 1)")
-    order = np.argsort(ka, kind="stable")
-    ka, va = ka[order], va[order]
-    if np.any(np.diff(ka) <= 0.0):
-        raise ValueError("k must not repeat")
-    return np.log(ka), np.log(va)
 
 
 def fit_growth(

@@ -48,6 +48,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .ensemble import _HI, _LO, _pct
 from .stages import StageFit
 
 __all__ = [
@@ -320,7 +321,7 @@ def onset_change(
         if gcb is not None:
             gcs.append(gcb)
         chosen += _choose(bb, bic_margin) == "hinge"
-    ci = _pct68(gcs) if (model == "hinge" and len(gcs) >= 2) else None
+    ci = _pct(np.asarray(gcs), (_LO, _HI)) if (model == "hinge" and len(gcs) >= 2) else None
     grew = [sum(v is not None for v in r) / max(len(r), 1) for r in runs]
     med = []
     for r in runs:
@@ -338,8 +339,3 @@ def onset_change(
         gamma_c=gc_hinge if model == "hinge" else None, gamma_c_ci68=ci,
         hinge_frac=chosen / n_boot if n_boot else None, hinge_gamma_c=gc_hinge,
     )
-
-
-def _pct68(v: Sequence[float]) -> tuple[float, float]:
-    lo, hi = np.percentile(np.asarray(v, dtype=np.float64), [15.865525, 84.134475])
-    return float(lo), float(hi)
