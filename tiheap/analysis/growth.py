@@ -261,10 +261,8 @@ def fit_growth(
         raise ValueError(f"unknown model(s) {unknown}; choose from {list(MODELS)}")
     if min_points < 2 or min_plateau < 1:
         raise ValueError("min_points must be >= 2 and min_plateau >= 1")
-    x, y = _prepare(k, V)
+    x, y = _prepare(k, V, min_points)
     n = int(x.size)
-    if n < min_points + 1:
-        raise ValueError(f"need at least {min_points + 1} shakes with k >= 1, got {n}")
     w = log_weights(x) if weights == "logk" else np.ones(n)
     w = w * (n / w.sum())  # scale-free: BIC uses ratios only
     W = float(w.sum())

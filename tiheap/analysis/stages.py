@@ -274,7 +274,9 @@ def _bic(rss: float, n: int, p: int) -> float:
     return n * math.log(max(rss, n * _RSS_FLOOR) / n) + p * math.log(n)
 
 
-def _prepare(k: ArrayLike, V: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+def _prepare(k: ArrayLike, V: ArrayLike, min_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """(ln k, ln V) of the shakes k >= 1, sorted; ValueError for bad input or fewer
+    than min_points + 1 such shakes (the one input check of every V(k) fit)."""
     ka = np.asarray(k, dtype=np.float64).ravel()
     va = np.asarray(V, dtype=np.float64).ravel()
     if ka.shape != va.shape:
@@ -289,6 +291,8 @@ def _prepare(k: ArrayLike, V: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     ka, va = ka[order], va[order]
     if np.any(np.diff(ka) <= 0.0):
         raise ValueError("k must not repeat")
+    if ka.size < min_points + 1:
+        raise ValueError(f"need at least {min_points + 1} shakes with k >= 1, got {ka.size}")
     return np.log(ka), np.log(va)
 
 
@@ -315,10 +319,8 @@ def fit_stages(
     """
     if min_plateau < 1 or min_growth_points < 2:
         raise ValueError("min_plateau must be >= 1 and min_growth_points >= 2")
-    x, y = _prepare(k, V)
+    x, y = _prepare(k, V, min_growth_points)
     n = int(x.size)
-    if n < min_growth_points + 1:
-        raise ValueError(f"need at least {min_growth_points + 1} shakes with k >= 1, got {n}")
 
     two = _fit_piecewise(x, y, False, min_growth_points, min_plateau)
     three = _fit_piecewise(x, y, True, min_growth_points, min_plateau)
