@@ -63,3 +63,48 @@ def test_real_runs_depin_between_the_bounds():
     lo, hi = evaluate_runs([{"L": 8, "shakes": 4, "gamma": 0.5 * mean_field_gamma0(1.0)},
                             {"L": 8, "shakes": 4, "gamma": 3.0 * mean_field_gamma0(1.0)}])
     assert lo < 1.1 <= hi
+
+
+def test_mobile_criterion_reads_hops_and_brackets_at_the_runs_xi(tmp_path):
+    """The "mobile" threshold comes from hops per site, with brackets relative to the
+    mean field at the base's xi; one journal serves both criteria without re-running."""
+    xi = 2.0
+    mob, heap = 0.9, 1.3  # relative to mean field at xi: mass moves before heaps form
+
+    def measure(r):
+        mf = mean_field_gamma0(r["nbar"], xi=r["xi"])
+        return {"ratio": 1.2 if r["gamma"] >= heap * mf else 1.0,
+                "hops_per_site": 0.01 if r["gamma"] >= mob * mf else 0.0}
+
+    def submit(lists):
+        return [[measure(r) for r in runs] for runs in lists]
+
+    base = {"L": 8, "shakes": 5, "xi": xi}
+    j = tmp_path / "j.jsonl"
+    rows_m = scan_thresholds([1.0, 2.0], [0], base, tol=0.01, criterion="mobile",
+                             journal=j, submit=submit)
+    rows_h = scan_thresholds([1.0, 2.0], [0], base, tol=0.01, criterion="heaps",
+                             journal=j, submit=submit)
+    for rm, rh in zip(rows_m, rows_h, strict=True):
+        mf = mean_field_gamma0(rm["nbar"], xi=xi)
+        assert rm["gamma0_mean_field"] == pytest.approx(mf)
+        assert rm["gamma0"] == pytest.approx(mob * mf, abs=0.01 * mf)
+        assert rh["gamma0"] == pytest.approx(heap * mf, abs=0.01 * mf)
+    # Everything the mobile scan ran is in the journal with both measures.
+    again: list = []
+    scan_thresholds([1.0, 2.0], [0], base, tol=0.01, criterion="mobile", journal=j,
+                    submit=lambda lists: again.extend(lists) or [])
+    assert again == []
+    with pytest.raises(ValueError, match="criterion"):
+        scan_thresholds([1.0], [0], base, criterion="mass", submit=submit)
+
+
+def test_real_runs_are_mobile_above_and_pinned_below():
+    """A real run far above mean field keeps hopping over its last shakes; far below
+    no mass ever moves (hops are exactly zero)."""
+    from tiheap.experiments.depinning_scan import measure_runs
+
+    lo, hi = measure_runs([{"L": 8, "shakes": 4, "gamma": 0.5 * mean_field_gamma0(1.0)},
+                           {"L": 8, "shakes": 4, "gamma": 3.0 * mean_field_gamma0(1.0)}])
+    assert lo["hops_per_site"] == 0.0 and lo["ratio"] == 1.0
+    assert hi["hops_per_site"] > 0.1
