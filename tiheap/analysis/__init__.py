@@ -16,6 +16,17 @@
   (`onset_spread`, `onset_spread_by_gamma`, `critical_gamma`, `OnsetSpread`),
   and gamma_c as a change point of the onset distribution (`onset_change`,
   `OnsetChange`, `onset_iqr`).
+- `censored`: onsets not seen within K as right-censored: Kaplan-Meier onset
+  distribution per gamma (`onset_survival`, `kaplan_meier`), gamma_c from the
+  joint change of the onset spread and the fraction still flat at K
+  (`onset_censored_change`, `CensoredChange`), a change point of any one
+  statistic (`change_point`), and whether the power law breaks down
+  (`growth_breakdown`, `growth_rms`).
+- `averaging`: z and k0 as per-run medians, fit of the mean ln V and fit of
+  the mean V (`z_by_average`), labels of runs without a resolved fast growth
+  (`label_runs`, `RunLabels`), and the systematic spread over weights, K cut
+  and L (`growth_systematics`, `Systematics`).
+- `fits` also has `weighted_line_fit` (chi^2/dof, p-value, curvature).
 - `coarsening`: heap census and gas fraction on the torus, radial structure
   factor S(q), q1 and R = 2 pi / q1, growth of R, scaling collapse with its
   spread, heap-size distribution (`heap_census`, `radial_structure_factor`,
@@ -27,6 +38,27 @@ Each module's docstring states the exact definitions.
 
 from __future__ import annotations
 
+from .averaging import (
+    Averaged,
+    RunLabels,
+    Systematics,
+    ZByAverage,
+    growth_systematics,
+    label_runs,
+    z_by_average,
+)
+from .censored import (
+    CensoredChange,
+    ChangePoint,
+    GrowthBreakdown,
+    OnsetSurvival,
+    change_point,
+    growth_breakdown,
+    growth_rms,
+    kaplan_meier,
+    onset_censored_change,
+    onset_survival,
+)
 from .coarsening import (
     Collapse,
     HeapCensus,
@@ -43,7 +75,7 @@ from .coarsening import (
 )
 from .depinning import bisect_threshold, grew, grew_fraction, loglog_slope, mean_field_gamma0
 from .ensemble import EnsembleFit, Estimate, ensemble
-from .fits import LinearFit, linear_fit
+from .fits import LinearFit, WeightedLine, chi2_sf, linear_fit, weighted_line_fit
 from .growth import GrowthFit, fit_growth, growth_ensemble
 from .predictability import (
     OnsetChange,
@@ -58,6 +90,26 @@ from .stages import DEFAULT_MIN_RISE, StageFit, ensemble_fit, fit_stages
 from .trends import gamma_trends
 
 __all__ = [
+    "Averaged",
+    "CensoredChange",
+    "ChangePoint",
+    "GrowthBreakdown",
+    "OnsetSurvival",
+    "RunLabels",
+    "Systematics",
+    "WeightedLine",
+    "ZByAverage",
+    "change_point",
+    "chi2_sf",
+    "growth_breakdown",
+    "growth_rms",
+    "growth_systematics",
+    "kaplan_meier",
+    "label_runs",
+    "onset_censored_change",
+    "onset_survival",
+    "weighted_line_fit",
+    "z_by_average",
     "Collapse",
     "HeapCensus",
     "RadialS",

@@ -19,6 +19,12 @@ import numpy as np
 
 from ..analysis import coarsening as co
 from ..analysis import ensemble_fit, fit_growth, fit_stages, gamma_trends, growth_ensemble
+from ..analysis.averaging import AVERAGING_DEFINITION, z_by_average
+from ..analysis.censored import (
+    CENSORED_CHANGE_DEFINITION,
+    growth_breakdown,
+    onset_censored_change,
+)
 from ..analysis.ensemble import EnsembleFit
 from ..analysis.growth import GROWTH_QUANTITIES
 from ..analysis.predictability import ONSET_CHANGE_DEFINITION, onset_change, onset_spread
@@ -51,10 +57,22 @@ DEFINITIONS = """\
   ln R against ln k, R = 2 pi / q1 of the seed-averaged S(q) of the
   snapshots, over the fast growth of the mean V; R_z_over_3 is z/3 of that
   fit: with one length scale the two agree (docs/coarsening.md).
+* z_mean_V (+- z_mean_V_se), log10_k0_mean_V: the growth-stage fit of the
+  arithmetic mean of V over runs (question 3's average), beside the median z
+  and z_mean_fit (the mean of ln V). labels: runs whose fit found no
+  resolved fast growth (tiheap.analysis.averaging.label_runs); z_resolved
+  (+- z_resolved_err, n_resolved): the median z over the resolved runs only.
 * Across gamma (gamma an axis with >= 2 values): z_fit, the least-squares
   line z = intercept + slope * gamma of the per-run medians of z;
   log10k0_fit, log10 k0 = intercept + slope * log10 gamma (median k0).
-* gamma_c, with at least 4 gammas: """ + ONSET_CHANGE_DEFINITION + """\
+  z_line / log10k0_line: the same lines weighted by the medians' errors,
+  with chi^2/dof, its p-value and, where rejected (p < 0.01), the curvature.
+* gamma_c, with at least 4 gammas (gamma_c, gamma_c_ci68, gamma_c_model,
+  censored): """ + CENSORED_CHANGE_DEFINITION + """\
+* gamma_c_k0_at_K (onset): the earlier definition, kept for comparison: """ + \
+    ONSET_CHANGE_DEFINITION + """\
+* breakdown: the power-law goodness of fit against gamma (above).
+* Averages and labels: """ + AVERAGING_DEFINITION + """\
 * Undefined values are null.
 """
 
@@ -65,8 +83,9 @@ DEFAULT_N_BOOT = 200
 #: Resamples for the (refitted) fit of the ensemble mean.
 DEFAULT_N_BOOT_MEAN = 40
 #: The one-line gamma_c criterion (the whole one is in DEFINITIONS).
-GAMMA_C_CRITERION = ("change point of the IQR of log10 k0 across runs against gamma "
-                     "(hinge vs line vs constant, BIC margin 6)")
+GAMMA_C_CRITERION = ("joint change point of the IQR of log10 k0 of the runs that grew and "
+                     "of the fraction still flat at K (censored), against gamma (hinge vs "
+                     "line vs constant, BIC margin 6)")
 
 _SPREAD_KEYS = ("n_onset", "frac_no_onset", "median_log10_k0", "std_log10_k0", "iqr_log10_k0")
 
@@ -127,8 +146,12 @@ def _empty_row(coords: dict[str, Any]) -> dict[str, Any]:
         row.update({q: None, f"{q}_err": None, f"{q}_iqr": None, f"{q}_n": 0,
                     f"{q}_mean_fit": None, f"{q}_mean_fit_se": None})
     row.update({k: (0 if k == "n_onset" else None) for k in _SPREAD_KEYS})
+    row.update(z_mean_V=None, z_mean_V_se=None, log10_k0_mean_V=None, z_resolved=None,
+               z_resolved_err=None, n_resolved=0,
+               labels={"resolved": 0, "unresolved": [], "no_growth": []})
     row["runs"] = []
     row["_k0_runs"] = []
+    row["_fits"] = None
     return row
 
 
@@ -171,6 +194,15 @@ def _fit_combination(k: np.ndarray, V: np.ndarray, complete: np.ndarray, run_ids
     row["model"] = fit.fit.model
     row["three_piece"] = {q: three[q].mean_fit for q in ("k0", "z", "ks")}
     row["three_piece"].update({f"{q}_se": three[q].mean_fit_se for q in ("k0", "z", "ks")})
+    avg = z_by_average(kk, Vu, n_boot=n_mean, seed=seed, runs=fit.runs, boot_mean_lnV=False)
+    row.update(z_mean_V=avg.z.mean_V, z_mean_V_se=avg.z.mean_V_se,
+               log10_k0_mean_V=avg.log10_k0.mean_V, z_resolved=avg.z.median_resolved,
+               z_resolved_err=avg.z.median_resolved_err, n_resolved=avg.z.n_resolved)
+    ids = [str(run_ids[i]) for i in use.tolist()]
+    row["labels"] = {"resolved": len(avg.labels.resolved),
+                     "unresolved": [ids[i] for i in avg.labels.unresolved],
+                     "no_growth": [ids[i] for i in avg.labels.no_growth]}
+    row["_fits"] = (kk, Vu, fit.runs)
     row["_k0_runs"] = [f.k0 if f.grew else None for f in fit.runs]
     row["_K"] = float(kk[-1])
     spread = onset_spread(row["_k0_runs"])
@@ -233,6 +265,7 @@ def _analyze_sweep(ds: Any, n_boot: int, seed: int) -> dict[str, Any]:
     for row in rows:
         del row["_k0_runs"]
         row.pop("_K", None)
+        row.pop("_fits", None)
     return res
 
 
@@ -271,19 +304,38 @@ def _gamma_fits(rows: list[dict], group_axes: list[str], axes: dict, n_boot: int
         gammas = [float(r["coords"]["gamma"]) for r in sel]
         entry: dict[str, Any] = {"coords": fixed, "gammas": gammas,
                                  **gamma_trends(gammas, [r["z"] for r in sel],
-                                                [r["k0"] for r in sel]),
+                                                [r["k0"] for r in sel],
+                                                z_err=[r["z_err"] for r in sel],
+                                                log10k0_err=[r["log10_k0_err"] for r in sel]),
                                  "gamma_c": None, "gamma_c_ci68": None, "gamma_c_model": None,
-                                 "gamma_c_criterion": GAMMA_C_CRITERION, "onset": None}
+                                 "gamma_c_criterion": GAMMA_C_CRITERION, "censored": None,
+                                 "gamma_c_k0_at_K": None, "onset": None, "breakdown": None}
         usable = [r for r in sel if r["error"] is None and len(r["_k0_runs"]) >= 2]
         if len(usable) >= 4:
+            gu = [float(r["coords"]["gamma"]) for r in usable]
+            K = max(r["_K"] for r in usable)
+            k0s = [r["_k0_runs"] for r in usable]
             try:
-                oc = onset_change([float(r["coords"]["gamma"]) for r in usable],
-                                  [r["_k0_runs"] for r in usable], max(r["_K"] for r in usable),
-                                  n_boot=n_boot, seed=seed)
-                entry.update(gamma_c=oc.gamma_c, gamma_c_ci68=oc.gamma_c_ci68,
-                             gamma_c_model=oc.model, onset=to_jsonable(oc))
+                cc = onset_censored_change(gu, k0s, K, n_boot=n_boot, seed=seed)
+                d = to_jsonable(cc)
+                d.pop("survival", None)  # the quartiles and fractions are kept
+                entry.update(gamma_c=cc.gamma_c, gamma_c_ci68=cc.gamma_c_ci68,
+                             gamma_c_model=cc.model, censored=d, gamma_c_verdict=cc.verdict)
             except ValueError as e:
                 entry["gamma_c_model"] = f"no change-point fit: {e}"
+            try:
+                oc = onset_change(gu, k0s, K, n_boot=n_boot, seed=seed)
+                entry.update(gamma_c_k0_at_K=oc.gamma_c, onset=to_jsonable(oc))
+            except ValueError:
+                pass
+            try:
+                bd = growth_breakdown(gu, None, [r["_fits"][1] for r in usable],
+                                      k_by_gamma=[r["_fits"][0] for r in usable],
+                                      fits_by_gamma=[r["_fits"][2] for r in usable],
+                                      n_boot=n_boot, seed=seed)
+                entry["breakdown"] = to_jsonable(bd)
+            except ValueError:
+                pass
         else:
             entry["gamma_c_model"] = "not fitted: needs at least 4 gammas with 2 or more runs"
         out.append(entry)
@@ -377,6 +429,20 @@ def _line_text(name: str, lf: Mapping[str, Any] | None, x: str) -> str:
             f"{int(lf['n'])} points")
 
 
+def _wline_text(wl: Mapping[str, Any] | None) -> str:
+    if wl is None:
+        return "    weighted by the errors: fewer than 3 points with an error"
+    p = wl["p_value"]
+    text = (f"    weighted by the errors: chi^2/dof = {_num(wl['chi2_dof']):.3g} "
+            f"({int(wl['dof'])} dof, p = {_num(p):.2g})")
+    if wl["rejected"]:
+        text += "; the line is rejected"
+        if wl.get("curvature") is not None:
+            text += (f", curvature (quadratic's x^2 coefficient) = "
+                     f"{_num(wl['curvature']):.3g} +- {_num(wl['curvature_err']):.2g}")
+    return text
+
+
 def format_table(res: Mapping[str, Any]) -> str:
     """A fixed-width text table of `analyze`'s result, one row per combination."""
     lines: list[str] = []
@@ -405,8 +471,9 @@ def format_table(res: Mapping[str, Any]) -> str:
                  f"growth-stage fit, +- from {res['n_boot']} bootstrap resamples")
     widths = [max(8, len(a)) for a in gax]
     head = [f"{a:>{w}}" for a, w in zip(gax, widths, strict=True)]
-    cols = [("runs", 6), ("k0", 8), ("+-", 7), ("z", 7), ("+-", 7), ("k1", 8), ("ks", 8),
-            ("grew", 6), ("iqr_lgk0", 8), ("z_3piece", 8), ("R_exp", 7), ("z/3", 7)]
+    cols = [("runs", 6), ("k0", 8), ("+-", 7), ("z", 7), ("+-", 7), ("z_meanV", 7), ("k1", 8),
+            ("ks", 8), ("grew", 6), ("noFG", 4), ("iqr_lgk0", 8), ("z_3piece", 8),
+            ("R_exp", 7), ("z/3", 7)]
     head += [f"{c:>{w}}" for c, w in cols]
     lines.append(" ".join(head))
     lines.append("-" * len(lines[-1]))
@@ -414,28 +481,69 @@ def format_table(res: Mapping[str, Any]) -> str:
         parts = [_cell(row["coords"][a], w) for a, w in zip(gax, widths, strict=True)]
         parts.append(f"{row['n_complete']}/{row['n_runs']}".rjust(6))
         three = row.get("three_piece") or {}
-        vals = (row["k0"], row["k0_err"], row["z"], row["z_err"], row["k1"], row["ks"],
-                row["frac_grew"], row["iqr_log10_k0"], three.get("z"), row.get("R_exponent"),
-                row.get("R_z_over_3"))
+        lab = row.get("labels") or {}
+        no_fg = (len(lab.get("unresolved", [])) + len(lab.get("no_growth", []))
+                 if row["error"] is None and row["n_complete"] else None)
+        vals = (row["k0"], row["k0_err"], row["z"], row["z_err"], row.get("z_mean_V"),
+                row["k1"], row["ks"], row["frac_grew"], no_fg, row["iqr_log10_k0"],
+                three.get("z"), row.get("R_exponent"), row.get("R_z_over_3"))
         for (name, w), v in zip(cols[1:], vals, strict=True):
             parts.append(_cell(v, w, 3 if name in ("+-", "grew") else 4))
         text = " ".join(parts)
         if row.get("error"):
             text += f"   ({row['error']})"
         lines.append(text)
+    labelled = [(row, row.get("labels") or {}) for row in res["rows"]]
+    labelled = [(row, lab) for row, lab in labelled
+                if lab.get("unresolved") or lab.get("no_growth")]
+    if labelled:
+        lines.append("")
+        lines.append("runs whose fit finds no fast-growth stage (noFG; z_res leaves them out):")
+        for row, lab in labelled:
+            where = ", ".join(f"{a} = {row['coords'][a]:g}" if isinstance(row["coords"][a], (
+                int, float)) else f"{a} = {row['coords'][a]}" for a in gax)
+            zr = (f"z_res = {_num(row.get('z_resolved')):.4g} over {row.get('n_resolved', 0)}"
+                  if _finite(row.get("z_resolved")) else "z_res: none")
+            parts = []
+            if lab.get("unresolved"):
+                parts.append("growth to K, end not seen: " + ", ".join(lab["unresolved"]))
+            if lab.get("no_growth"):
+                parts.append("never grew: " + ", ".join(lab["no_growth"]))
+            lines.append(f"  {where}: {zr}; " + "; ".join(parts))
     for gf in res.get("gamma_fits", []):
         where = ", ".join(f"{a} = {v:g}" for a, v in gf["coords"].items())
         lines.append("")
         lines.append("across gamma" + (f" at {where}" if where else "") + ":")
         lines.append(_line_text("z", gf["z_fit"], "gamma"))
+        lines.append(_wline_text(gf.get("z_line")))
         lines.append(_line_text("log10 k0", gf["log10k0_fit"], "log10 gamma"))
-        gc, ci = gf["gamma_c"], gf.get("gamma_c_ci68")
-        if gc is not None:
-            span = f" (68%: {ci[0]:.4g} - {ci[1]:.4g})" if ci else ""
-            lines.append(f"  gamma_c = {gc:.4g}{span}")
+        lines.append(_wline_text(gf.get("log10k0_line")))
+        cc = gf.get("censored")
+        if cc is not None:
+            lines.append(f"  {gf.get('gamma_c_verdict')}")
+            flat = ", ".join(f"{g:g}: {round(f * n)}/{n}" for g, f, n in
+                             zip(cc["gammas"], cc["frac_flat"], cc["n_runs"], strict=True))
+            lines.append(f"    runs still flat at K = {cc['K']:g} (censored), by gamma: {flat}")
+            sp = ", ".join(f"{g:g}: " + ("-" if v is None else f"{v:.3g}")
+                           for g, v in zip(cc["gammas"], cc["spread"], strict=True))
+            lines.append(f"    IQR of log10 k0 of the runs that grew: {sp}")
         else:
             lines.append(f"  gamma_c: none ({gf['gamma_c_model']})")
         lines.append(f"    ({gf['gamma_c_criterion']})")
+        if gf.get("onset") is not None:
+            old = gf["gamma_c_k0_at_K"]
+            lines.append("  earlier definition (flat runs as k0 = K): " +
+                         (f"gamma_c = {old:.4g}" if old is not None
+                          else f"none ({gf['onset']['model']})"))
+        bd = gf.get("breakdown")
+        if bd is not None:
+            for key, name in (("rms_change", "RMS residual of the growth piece"),
+                              ("z_change", "IQR of z over runs")):
+                c = bd.get(key)
+                if c is not None:
+                    txt = (f"change at gamma = {c['gamma_c']:.4g}" if c["gamma_c"] is not None
+                           else f"no change ({c['model']})")
+                    lines.append(f"  power law, {name}: {txt}")
     if res["n_missing"]:
         lines.append("")
         n_bad = len(res.get("damaged_runs", {}))
