@@ -114,8 +114,18 @@ def hop_key(seed: int, shake: int, site: int, bounce: int) -> int:
     return combine(combine(combine(key(seed, STREAM_HOP), shake), site), bounce)
 
 
-def packet_displacement(kp: int, rmax: np.float32) -> tuple[int, int]:
-    """(trunc(R cos phi), trunc(R sin phi)) of the packet with key Kp."""
+def round_nearest(x: np.float32) -> int:
+    """x (float32) rounded to the nearest integer, halves away from zero
+    (hop_rounding = "nearest"). Formed from trunc(x): x - trunc(x) is exact in
+    float32, so no x + 0.5 rounds first."""
+    t = int(x)
+    f = F(x) - F(t)
+    return t + 1 if f >= F(0.5) else t - 1 if f <= F(-0.5) else t
+
+
+def packet_displacement(kp: int, rmax: np.float32, nearest: bool = False) -> tuple[int, int]:
+    """(trunc(R cos phi), trunc(R sin phi)) of the packet with key Kp; with
+    `nearest`, each component rounded to the nearest integer instead."""
     r = u01(combine(kp, 0)) * F(rmax)
     cx, cy = F(1.0), F(0.0)
     for att in range(MAX_ATTEMPTS):
@@ -126,7 +136,10 @@ def packet_displacement(kp: int, rmax: np.float32) -> tuple[int, int]:
             rr = np.sqrt(r2)
             cx, cy = x / rr, y / rr
             break
-    return int(r * cx), int(r * cy)  # int() truncates toward zero
+    dx, dy = r * cx, r * cy
+    if nearest:
+        return round_nearest(dx), round_nearest(dy)
+    return int(dx), int(dy)  # int() truncates toward zero
 
 
 def packets(mass_q: int) -> list[int]:
@@ -135,14 +148,17 @@ def packets(mass_q: int) -> list[int]:
     return [Q] * (npk - 1) + [mass_q - (npk - 1) * Q]
 
 
-def scatter_site(nq: np.ndarray, i: int, j: int, mass_q: int, rmax: np.float32, K: int) -> int:
-    """Add the packets of site (i, j) (key K) to nq in place; return its hop count."""
+def scatter_site(nq: np.ndarray, i: int, j: int, mass_q: int, rmax: np.float32, K: int,
+                 nearest: bool = False) -> int:
+    """Add the packets of site (i, j) (key K) to nq in place; return its hop count
+    (packets displaced by at least one site: landed elsewhere or wrapped around).
+    `nearest`: hop_rounding = "nearest"."""
     L = nq.shape[0]
     hops = 0
     for pidx, m in enumerate(packets(mass_q)):
         if m == 0:
             continue  # packets of zero mass are not drawn
-        di, dj = packet_displacement(combine(K, pidx), rmax)
+        di, dj = packet_displacement(combine(K, pidx), rmax, nearest)
         nq[(i + di) % L, (j + dj) % L] += m
         if di != 0 or dj != 0:
             hops += 1
@@ -182,7 +198,7 @@ def land_fraction(h0, m0, h1, m1) -> np.float32:
 
 @dataclass
 class Stats:
-    bounces: int = 0  # rebounds that set mass aside (launch included)
+    bounces: int = 0  # rebounds that set mass aside (launch included unless launch_hops off)
     hops: int = 0  # packets that landed on another site
     t_settle: np.float32 = F(0.0)  # time of the last settling
     rmax_max: np.float32 = F(0.0)
@@ -208,7 +224,10 @@ class Layer:
         self.rmax = np.zeros((L, L), np.float32)
         self.stats = Stats()
 
-    def bounce(self, i: int, j: int, speed, tau, t_event) -> None:
+    def bounce(self, i: int, j: int, speed, tau, t_event, hops: bool = True) -> None:
+        """Impact with `speed`; `hops` False (a launch with launch_hops off): the
+        site rebounds (or settles) as usual but keeps its mass, and the rebound
+        is not counted as a bounce nor in rmax_max; it still uses bounce index 0."""
         a = self.a
         ur = alpha(n_of(self.nq[i, j]), a) * speed  # n before the bounce
         rmax = a.xi * ur * ur  # order: (xi u_r) u_r
@@ -220,14 +239,15 @@ class Layer:
             self.stats.settles += 1
         else:
             self.flying[i, j] = True
-            self.pending[i, j] = self.nq[i, j]
-            self.nq[i, j] = 0
-            self.rmax[i, j] = rmax
             self.h[i, j] = ur * tau - F(0.5) * tau * tau  # order: u_r tau - (tau/2) tau
             self.u[i, j] = ur - tau
             self.nbounce[i, j] += 1
-            self.stats.bounces += 1
-            self.stats.rmax_max = max(self.stats.rmax_max, rmax)
+            if hops:
+                self.pending[i, j] = self.nq[i, j]
+                self.nq[i, j] = 0
+                self.rmax[i, j] = rmax
+                self.stats.bounces += 1
+                self.stats.rmax_max = max(self.stats.rmax_max, rmax)
 
     def scatter(self, shake: int) -> None:
         """Redistribute every set-aside mass (integer additions: order is irrelevant)."""
@@ -238,7 +258,8 @@ class Layer:
                 m = int(self.pending[i, j])
                 if m > 0:
                     K = hop_key(a.seed, shake, i * L + j, int(self.nbounce[i, j]) - 1)
-                    self.stats.hops += scatter_site(self.nq, i, j, m, self.rmax[i, j], K)
+                    self.stats.hops += scatter_site(self.nq, i, j, m, self.rmax[i, j], K,
+                                                    a.hop_nearest)
                     self.pending[i, j] = 0
 
     def launch(self, shake: int) -> None:
@@ -251,7 +272,7 @@ class Layer:
         self.pending[:] = 0
         for i in range(a.L):
             for j in range(a.L):
-                self.bounce(i, j, a.gamma, F(0.0), F(0.0))
+                self.bounce(i, j, a.gamma, F(0.0), F(0.0), hops=a.launch_hops)
         self.scatter(shake)
 
     def step(self, step: int, shake: int) -> None:

@@ -51,7 +51,9 @@ from tiheap.params import (
 
 ROOT = Path(__file__).resolve().parents[1]
 INT_FIELDS = {"L", "shakes", "seed", "max_sweeps"}
-DEFAULTS = Params().to_dict()
+DEFAULTS = Params().to_dict(full=True)
+#: The model options (str and bool, not numbers) and the values they accept.
+OPTIONS = {"hop_rounding": ["truncate", "nearest"], "launch_hops": [True, False]}
 FAST = settings(max_examples=200, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 
@@ -93,6 +95,8 @@ EDGE_NUMBERS = st.sampled_from([
 
 def _near_default(name: str):
     d = DEFAULTS[name]
+    if name in OPTIONS:
+        return st.sampled_from(OPTIONS[name] + ["Nearest", "round", 0, 1, "true"])
     if name in INT_FIELDS:
         return st.integers(-2, 2 * d + 8)
     return st.floats(-0.5, 2.5).map(lambda f: d * f)
@@ -112,6 +116,8 @@ VALID = {
     "shakes": st.integers(0, 100), "seed": st.integers(0, 2**32 - 1),
     "dt": st.floats(1e-4, 0.04), "avalanche_dt": st.floats(1e-3, 0.1),
     "max_sweeps": st.integers(1, 10**7), "max_flight_time": st.floats(1.0, 1e6),
+    "hop_rounding": st.sampled_from(OPTIONS["hop_rounding"]),
+    "launch_hops": st.sampled_from(OPTIONS["launch_hops"]),
 }
 assert set(VALID) == set(names())
 VALID_KWARGS = st.fixed_dictionaries({}, optional=VALID)
@@ -135,6 +141,9 @@ def test_params_valid_and_round_trips_or_parameter_error(kw, scratch):
     event("accepted")
     # Accepted: clean types, finite values, finite derived numbers ...
     for name, v in p.to_dict().items():
+        if name in OPTIONS:
+            assert v in OPTIONS[name] and v != DEFAULTS[name], (name, v)
+            continue
         assert type(v) is (int if name in INT_FIELDS else float), (name, v)
         assert math.isfinite(v), (name, v)
     for derived in (p.beta, p.slope_c, p.slope_stop, p.rmax_launch_max):
@@ -429,7 +438,8 @@ LINE = st.one_of(
 RANDOM_DOCUMENT = st.lists(LINE, max_size=8).map("\n".join)
 # A valid config with a few random lines appended (often duplicates: invalid TOML).
 NEAR_VALID_DOCUMENT = st.tuples(VALID_KWARGS, st.lists(LINE, max_size=2)).map(
-    lambda t: "\n".join([f"{k} = {v!r}" for k, v in t[0].items()] + t[1]))
+    lambda t: "\n".join([f"{k} = {str(v).lower() if isinstance(v, bool) else repr(v)}"
+                         for k, v in t[0].items()] + t[1]))
 DOCUMENT = st.one_of(RANDOM_DOCUMENT, NEAR_VALID_DOCUMENT)
 
 

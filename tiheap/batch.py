@@ -29,7 +29,7 @@ REPLICA_FIELDS = ("seed", "gamma", "nbar", "delta")
 
 def _shared(p: Params) -> dict:
     """The parameters every replica of a batch must have in common."""
-    return {k: v for k, v in p.to_dict().items() if k not in REPLICA_FIELDS}
+    return {k: v for k, v in p.to_dict(full=True).items() if k not in REPLICA_FIELDS}
 
 
 def batch_key(p: Params) -> tuple:

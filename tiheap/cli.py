@@ -15,7 +15,15 @@ from .bench import run_bench
 from .errors import UserError
 from .job import GuardTripped, RunOptions, resume_job, run_job
 from .output import vplot
-from .params import DOCS, Params, default_dt, load_config, xi_from_grain_diameter
+from .params import (
+    DOCS,
+    HOP_ROUNDINGS,
+    OPTION_DEFAULTS,
+    Params,
+    default_dt,
+    load_config,
+    xi_from_grain_diameter,
+)
 from .sweep.command import add_sweep_parser, sweep_command
 from .sweep.verify import add_verify_parser, verify_command
 
@@ -73,6 +81,16 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"{meaning} [{unit}] (default: {getattr(defaults, name):g})")
     g.add_argument("--grain-diameter", type=_number(float), default=None, metavar="MM",
                    help="derive xi from the grain diameter in mm (xi = 5.959 at 1 mm)")
+    g = run.add_argument_group("model options (readings the model text leaves open; "
+                               "docs/model.md)")
+    g.add_argument("--hop-rounding", dest="hop_rounding", choices=HOP_ROUNDINGS, default=None,
+                   help=f"{DOCS['hop_rounding'][1]} (default: "
+                   f"{OPTION_DEFAULTS['hop_rounding']})")
+    g.add_argument("--launch-hops", dest="launch_hops", default=None,
+                   action=argparse.BooleanOptionalAction,
+                   help="the launch (first rebound, at alpha(n) gamma) redistributes grains "
+                   "(default: yes); --no-launch-hops: it only sets u = alpha(n) gamma, h = 0, "
+                   "and grains first hop at the next bounce")
     g = run.add_argument_group("output")
     g.add_argument("--out", type=Path, default=None,
                    help="output directory (default: a fresh directory under runs/)")
@@ -180,7 +198,7 @@ def _params_and_options(args: argparse.Namespace):
     model, run = ({}, {})
     if args.config is not None:
         model, run = load_config(args.config)
-    for name in _PARAM_FLAGS:
+    for name in [*_PARAM_FLAGS, *OPTION_DEFAULTS]:
         v = getattr(args, name)
         if v is not None:
             model[name] = v

@@ -113,8 +113,8 @@ def resume_job(out: Path, opts: RunOptions, shakes: int | None = None,
     params = Params.from_dict(model)
     ck = ckpt.load(checkpoint) if checkpoint else ckpt.load_current(out / "checkpoints")
     if ck.params.replace(shakes=params.shakes) != params:  # K only says where to stop
-        diff = [k for k, v in params.to_dict().items()
-                if ck.params.to_dict()[k] != v and k != "shakes"]
+        new, old = params.to_dict(full=True), ck.params.to_dict(full=True)
+        diff = [k for k, v in new.items() if old[k] != v and k != "shakes"]
         raise ckpt.CheckpointError(f"checkpoint {ck.path} is from another run "
                                    f"(parameters differ: {', '.join(diff)})")
     if shakes is not None:

@@ -57,6 +57,17 @@ def default_dt(xi: float) -> float:
     return math.floor(limit * 10**digits) / 10**digits
 
 
+#: Model options: discrete readings that MODEL.md leaves open (docs/model.md,
+#: "Model options"), with today's reading as the default. At its default an
+#: option is left out of `Params.to_dict`, so a default run's params.toml,
+#: checkpoints, sweep store and run-id hash are those of tiheap before the
+#: options existed (stores written then stay resumable); a non-default value
+#: is written and hashed like any parameter.
+OPTION_DEFAULTS: dict[str, Any] = {"hop_rounding": "truncate", "launch_hops": True}
+#: How a hop's displacement (R cos phi, R sin phi) becomes a lattice offset.
+HOP_ROUNDINGS = ("truncate", "nearest")
+
+
 def xi_from_grain_diameter(d_mm: float) -> float:
     """Hop-range scale in lattice units for grains of diameter `d_mm` (mm)."""
     if isinstance(d_mm, bool) or not (isinstance(d_mm, int | float) and math.isfinite(d_mm)
@@ -84,6 +95,10 @@ DOCS: dict[str, tuple[str, str]] = {
     "avalanche_dt": ("1/eta", "pseudo-time advanced by one avalanche sweep"),
     "max_sweeps": ("sweeps", "give up (error) if an avalanche needs more sweeps"),
     "max_flight_time": ("U0/g", "give up (error) if a flight phase lasts longer"),
+    "hop_rounding": ("-", "hop offset from (R cos phi, R sin phi): \"truncate\" toward zero "
+                     "in each component, or \"nearest\" site"),
+    "launch_hops": ("-", "whether the launch (first rebound, at alpha(n) gamma) redistributes "
+                    "grains; false: it only sets u = alpha(n) gamma, h = 0"),
 }
 
 
@@ -109,6 +124,9 @@ class Params:
     avalanche_dt: float = 0.1
     max_sweeps: int = 1_000_000
     max_flight_time: float = 1.0e4
+    # Model options: readings MODEL.md leaves open (OPTION_DEFAULTS; docs/model.md).
+    hop_rounding: str = "truncate"  # or "nearest"
+    launch_hops: bool = True
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -152,8 +170,14 @@ class Params:
             raise ParameterError(_unknown_message(unknown))
         return dataclasses.replace(self, **changes)
 
-    def to_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+    def to_dict(self, full: bool = False) -> dict[str, Any]:
+        """Every parameter by name, except the model options at their defaults
+        (OPTION_DEFAULTS) unless `full`: this is what params.toml, checkpoints,
+        sweep stores and the run-id hash hold, so they read as before the
+        options existed. `from_dict` of either form gives the same Params."""
+        return {f.name: getattr(self, f.name) for f in fields(self)
+                if full or f.name not in OPTION_DEFAULTS
+                or getattr(self, f.name) != OPTION_DEFAULTS[f.name]}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Params:
@@ -214,9 +238,32 @@ def _normalise(name: str, value: Any) -> int | float:
     return x
 
 
+def _option(name: str, value: Any) -> str | bool:
+    """A model option's value, normalised, or a one-line ParameterError."""
+    if name == "hop_rounding":
+        v = value.strip().lower() if isinstance(value, str) else None
+        if v not in HOP_ROUNDINGS:
+            raise ParameterError(
+                f"hop_rounding (how a hop's displacement (R cos phi, R sin phi) becomes a "
+                f"lattice offset) must be \"truncate\" (toward zero in each component, "
+                f"MODEL.md's reading) or \"nearest\" (the nearest lattice site), got "
+                f"{_show(value)}")
+        return v
+    if getattr(value, "shape", None) == () and getattr(getattr(value, "dtype", None), "kind",
+                                                      None) == "b":
+        value = bool(value)  # a NumPy bool scalar, as numbers accept NumPy scalars
+    if not isinstance(value, bool):
+        raise ParameterError(
+            f"launch_hops (whether the launch, the first rebound at speed alpha(n) gamma, "
+            f"redistributes grains) must be true or false, got {_show(value)}")
+    return value
+
+
 def _validate(p: Params) -> None:
     for f in fields(p):
-        object.__setattr__(p, f.name, _normalise(f.name, getattr(p, f.name)))
+        v = getattr(p, f.name)
+        v = _option(f.name, v) if f.name in OPTION_DEFAULTS else _normalise(f.name, v)
+        object.__setattr__(p, f.name, v)
 
     def need(cond: bool, msg: str) -> None:
         if not cond:

@@ -35,7 +35,7 @@ __all__ = ["PooledLattices", "Simulation", "advance", "kernel_schedule", "mass_q
 #: RK4 steps per kernel launch of each flight schedule (kernels/flight.py);
 #: the host checks `flying_total` after each launch. Steps after the last
 #: landing are exact no-ops, so this changes only speed.
-STEPS_PER_LAUNCH = {"rows": 4, "replicas": 64, "sites": 8}
+STEPS_PER_LAUNCH = {"rows": 32, "replicas": 64, "sites": 8}
 #: Below this many sites per CPU thread the whole flight of a replica runs as
 #: one task ("replicas"): the fixed cost of a parallel pass (~50-70 us here)
 #: is then more than the work it would split.
@@ -125,6 +125,7 @@ def advance(state, p: Params, k: int, lap=None) -> np.ndarray:
     lap = lap or (lambda phase, since: time.perf_counter())
     t0 = time.perf_counter()
     a = KernelArgs.of(p)
+    state.set_options(a.hop_nearest, a.launch_hops)  # read by hop.rebound and hop.scatter
     observe.save_previous(state)
     flight.launch(state, k, *a.launch)
     t_launch = lap("launch", t0)

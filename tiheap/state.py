@@ -101,6 +101,11 @@ class State:
         # Batch totals the host polls (one scalar read per check, not R).
         self.flying_total = ti.field(ti.i32, ())
         self.unrelaxed = ti.field(ti.i32, ())
+        # Model options the replicas share (Params.hop_rounding, .launch_hops); zero is
+        # MODEL.md's reading: a fresh State runs the default model, `acquire` resets a reused one.
+        self.hop_nearest = ti.field(ti.i32, ())  # 1: hop offsets rounded to the nearest site
+        self.launch_still = ti.field(ti.i32, ())  # 1: the launch does not redistribute
+        self._options = (False, True)  # what those two fields hold (host-side copy)
 
     def bytes_per_site(self) -> int:
         """Bytes of Taichi memory per lattice site: the sum over the (R, L, L) fields."""
@@ -115,6 +120,14 @@ class State:
             if a.size != self.R:
                 raise ValueError(f"{a.size} values for {self.R} replicas")
             f.from_numpy(a)
+
+    def set_options(self, hop_nearest: bool = False, launch_hops: bool = True) -> None:
+        """The model options every replica runs with (written only when they change)."""
+        options = (bool(hop_nearest), bool(launch_hops))
+        if options != self._options:
+            self.hop_nearest[None] = int(options[0])
+            self.launch_still[None] = int(not options[1])
+            self._options = options
 
     # ---- NumPy views ------------------------------------------------------
     def n_numpy(self) -> np.ndarray:
@@ -152,7 +165,11 @@ _pool: dict[tuple, list[State]] = {}
 def acquire(L: int, R: int = 1, site_parallel: bool = False, blocks: int | None = None) -> State:
     """A State for R replicas of an L x L lattice: a released one if there is one."""
     free = _pool.get((L, R, site_parallel, blocks or row_blocks(L)))
-    return free.pop() if free else State(L, R, site_parallel, blocks)
+    if not free:
+        return State(L, R, site_parallel, blocks)
+    state = free.pop()
+    state.set_options()  # the default model options until a user sets others
+    return state
 
 
 def release(state: State) -> None:

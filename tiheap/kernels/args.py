@@ -38,6 +38,11 @@ class KernelArgs:
     edt: np.float32  # eta * avalanche_dt
     max_sweeps: int
     max_steps: int  # RK4 steps in max_flight_time
+    # Model options (Params.hop_rounding, Params.launch_hops); the defaults are
+    # MODEL.md's reading. The kernels read them from State fields that
+    # `tiheap.simulation.advance` sets (State.set_options), not as arguments.
+    hop_nearest: bool = False  # hop offsets rounded to the nearest site, not truncated
+    launch_hops: bool = True  # the launch redistributes grains
 
     @classmethod
     def of(cls, p) -> KernelArgs:
@@ -48,6 +53,7 @@ class KernelArgs:
             sc=F(p.slope_c), stop2=F(p.slope_stop**2), beta=F(p.beta),
             edt=F(p.eta * p.avalanche_dt), max_sweeps=p.max_sweeps,
             max_steps=math.ceil(p.max_flight_time / p.dt),
+            hop_nearest=p.hop_rounding == "nearest", launch_hops=p.launch_hops,
         )
 
     @property

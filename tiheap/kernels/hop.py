@@ -10,6 +10,10 @@ that nothing reads during the pass that fills it; the flight folds that
 buffer into the density in the next step, before any bounce of that step
 reads a density. So a bounce sees every hop of the earlier steps and none of
 its own step, whatever the thread scheduling.
+
+Two model options (Params.hop_rounding, Params.launch_hops) are read from the
+State's 0-d fields `hop_nearest` and `launch_still` (zero: MODEL.md's reading,
+bit for bit the code before the options existed).
 """
 
 import taichi as ti
@@ -55,6 +59,10 @@ def rebound(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, speed: ti.f32, ta
     `tau` is what is left of the current time step after the impact; a site
     that rebounds flies it ballistically (so that with nu = 0 flights are
     exact), a site that settles rests at h = u = 0.
+
+    With `s.launch_still` set, the launch (step -1) only sets the rebound: the
+    site keeps its mass, and the launch counts neither as a bounce nor in
+    rmax_max; it still takes bounce index 0, so later bounces draw as before.
     """
     m = s.nq[r, i, j]
     n = ti.cast(m, ti.f32) * INV_Q
@@ -74,12 +82,27 @@ def rebound(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, speed: ti.f32, ta
         uo[r, i, j] = ur - tau
         nb = s.nbounce[r, i, j]  # index of this bounce (0: the launch): part of the RNG key
         s.nbounce[r, i, j] = nb + 1
-        s.nq[r, i, j] = 0
-        hops = scatter(s, r, i, j, m, rmax, nb, target)
-        ti.atomic_add(s.row_bounces[r, i], 1)
-        ti.atomic_add(s.row_hops[r, i], hops)
-        _raise_to(s.rmax_max, r, rmax)
+        if step >= 0 or s.launch_still[None] == 0:
+            s.nq[r, i, j] = 0
+            hops = scatter(s, r, i, j, m, rmax, nb, target)
+            ti.atomic_add(s.row_bounces[r, i], 1)
+            ti.atomic_add(s.row_hops[r, i], hops)
+            _raise_to(s.rmax_max, r, rmax)
     return flies
+
+
+@ti.func
+def _nearest(x: ti.f32, t: ti.i32) -> ti.i32:
+    """x rounded to the nearest integer, halves away from zero, from t = trunc(x).
+    x - t is exact in float32 (|x| < 1e8 by Params' range limit), so the
+    rounding is too: no x + 0.5 that could round up first."""
+    f = x - ti.cast(t, ti.f32)
+    out = t
+    if f >= 0.5:
+        out = t + 1
+    elif f <= -0.5:
+        out = t - 1
+    return out
 
 
 @ti.func
@@ -90,13 +113,15 @@ def scatter(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, m: ti.i32, rmax: 
     `s.hop_key[r]` must hold `shake_key` of the shake.
 
     Displacement: R uniform in [0, Rmax) and a uniformly random direction,
-    each component of (R cos phi, R sin phi) truncated toward zero. The
-    direction comes from rejection sampling in the unit disk (only +, *, /
-    and sqrt, all correctly rounded, so the NumPy reference gets the same
-    bits; sin/cos differ between libraries).
+    each component of (R cos phi, R sin phi) truncated toward zero, or, with
+    `s.hop_nearest` set, rounded to the nearest integer (halves away from
+    zero; `_nearest`). The direction comes from rejection sampling in the
+    unit disk (only +, *, / and sqrt, all correctly rounded, so the NumPy
+    reference gets the same bits; sin/cos differ between libraries).
     """
     hops = 0
     if m > 0:
+        nearest = s.hop_nearest[None]
         L = s.nq.shape[1]
         k = rng.combine(rng.combine(s.hop_key[r], ti.cast(i * L + j, ti.u32)),
                         ti.cast(nb, ti.u32))
@@ -118,8 +143,13 @@ def scatter(s: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32, m: ti.i32, rmax: 
                         cx = x / rr
                         cy = y / rr
                         break
-                di = ti.cast(radius * cx, ti.i32)  # truncation toward zero
-                dj = ti.cast(radius * cy, ti.i32)
+                dx = radius * cx
+                dy = radius * cy
+                di = ti.cast(dx, ti.i32)  # truncation toward zero
+                dj = ti.cast(dy, ti.i32)
+                if nearest != 0:
+                    di = _nearest(dx, di)
+                    dj = _nearest(dy, dj)
                 ti2 = (i + di) % L
                 tj2 = (j + dj) % L
                 ti.atomic_add(target[r, ti2, tj2], mass)

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ParameterError, UserError
-from ..params import Params, names, read_toml
+from ..params import OPTION_DEFAULTS, Params, names, read_toml
 from ..schedules import AtShakes, Every, LogSpaced, Schedule
 
 #: Top-level tables a sweep file may have.
@@ -179,6 +179,9 @@ def _parse_axes(raw: dict[str, Any], base: dict[str, Any], where: str) -> dict[s
                                  f"name (or seeds): {', '.join(names())}")
         if name in base:
             raise UserError(f"{where}: {name} is both in [base] and in [axes]; keep one")
+        if name in OPTION_DEFAULTS:  # the analysis reads numeric axes only
+            raise UserError(f"{where}: axes.{key}: a model option is set in [base] (one "
+                            f"sweep store per reading), not swept as an axis")
         if key == "seeds" and isinstance(value, int) and not isinstance(value, bool):
             if value < 1:
                 raise UserError(f"{where}: axes.seeds as a count must be >= 1, got {value}")
