@@ -105,10 +105,12 @@ def test_weighted_line_chi2_and_curvature():
 def test_gamma_trends_reports_the_line_test():
     g = [6.0, 8.0, 10.0, 12.0, 14.0]
     z = [0.884, 1.33, 1.93, 2.64, 3.55]  # the study's medians (docs/results/answers.md)
-    tr = gamma_trends(g, z, [3.47, 4.32, 5.49, 6.76, 8.26], z_err=[0.002, 0.01, 0.02, 0.024,
-                                                                    0.02])
+    err = [0.0018, 0.01, 0.008, 0.0089, 0.024]  # their errors (answers/report.md)
+    tr = gamma_trends(g, z, [3.47, 4.32, 5.49, 6.76, 8.26], z_err=err)
     assert tr["z_fit"]["slope"] == pytest.approx(0.332, abs=1e-3)  # OLS as before
     zl = tr["z_line"]
+    assert zl["chi2"] == pytest.approx(569, abs=1)  # issue 17's chi^2 for 3 dof
     assert zl["rejected"] and zl["dof"] == 3 and zl["curvature"] > 5 * zl["curvature_err"]
+    assert zl["quad_p_value"] > 0.01  # a quadratic is not rejected
     assert "log10k0_line" not in tr
     assert gamma_trends(g[:2], z[:2], [3.0, 4.0], z_err=[0.1, 0.1])["z_line"] is None
