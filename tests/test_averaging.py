@@ -80,6 +80,9 @@ def test_systematics_over_weights_and_K_cut_and_L():
     for part in ("sys_weights", "sys_K", "sys_L"):
         assert s.z[part] is not None and s.z[part] < 0.05
     assert s.z["total"] == pytest.approx(math.hypot(s.z["stat"], s.z["sys"]))
+    given = growth_systematics(K, V, K_fracs=(1.0,), weights=("logk",), L=128,
+                               L_values={512: {"z": 2.1, "log10_k0": 0.8}})
+    assert given.z["sys_L"] == pytest.approx(0.5 * abs(2.1 - given.z["value"]))
     with pytest.raises(ValueError, match="estimator"):
         growth_systematics(K, V, estimator="mode")
 

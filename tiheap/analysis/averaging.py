@@ -252,6 +252,7 @@ def growth_systematics(
     weights: Sequence[str] = ("logk", "k"),
     K_fracs: Sequence[float] = (0.5, 0.75, 1.0),
     by_L: Mapping[Any, tuple[ArrayLike, ArrayLike]] | None = None,
+    L_values: Mapping[Any, Mapping[str, float | None]] | None = None,
     L: Any = None,
     estimator: str = "median",
     n_boot: int = 20,
@@ -263,7 +264,9 @@ def growth_systematics(
 
     k, V_runs: the runs at the main size L (a label); by_L: {L': (k', V_runs')}
     at other sizes, fitted with the first weights and K fraction 1 (the default
-    choice is (weights[0], 1.0 or the largest K_frac, L)). estimator:
+    choice is (weights[0], 1.0 or the largest K_frac, L)); L_values: {L':
+    {"z": z, "log10_k0": v}} already measured at other sizes with the same
+    estimator (used like by_L, without a refit; their errors are unknown). estimator:
     "median", "median_resolved", "mean_lnV" or "mean_V" (the mean-curve
     estimators refit n_boot resamples per choice). options go to `fit_growth`.
     """
@@ -289,12 +292,17 @@ def growth_systematics(
         run(k2a, np.atleast_2d(np.asarray(V2, dtype=np.float64)), weights[0],
             (weights[0], default[1], L2))
 
+    for L2, vals in (L_values or {}).items():
+        values[(weights[0], default[1], L2)] = {q: (vals.get(q), None)
+                                                for q in ("z", "log10_k0")}
+    others = [key[2] for key in values if key[2] != L]
+
     def summary(name):
         val, stat = values[default][name]
         sw = _half_range([values[(w, default[1], L)][name][0] for w in weights])
         sk = _half_range([values[(default[0], float(fr), L)][name][0] for fr in K_fracs])
         sl = _half_range([values[(default[0], default[1], L2)][name][0]
-                          for L2 in [L, *(by_L or {})]]) if by_L else None
+                          for L2 in [L, *others]]) if others else None
         parts = [x for x in (sw, sk, sl) if x is not None]
         sys = math.sqrt(sum(x * x for x in parts)) if parts else None
         tot = (math.hypot(stat or 0.0, sys or 0.0) if (stat is not None or sys is not None)

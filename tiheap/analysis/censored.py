@@ -17,7 +17,8 @@ sweep, the Kaplan-Meier quantiles are the nearest-rank quantiles of all runs
 with the flat ones placed above K.) `frac_flat` = S(K) is the fraction still
 flat at K; its error `frac_flat_se` = sqrt(p~ (1 - p~) / (n + 1)) with
 p~ = (n_flat + 1/2) / (n + 1), the binomial error at one sigma that is not 0
-when no run or every run is flat (Agresti-Coull with z = 1).
+when no run or every run is flat (Agresti-Coull with z = 1; it counts the
+flat runs, exact when all runs share one K as in a sweep).
 
 Consistency at one gamma has two parts, both needed when runs are trapped:
 - `spread`: the interquartile range of log10 k0 over the runs that grew
