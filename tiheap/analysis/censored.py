@@ -41,8 +41,8 @@ y = a + b (clip(gamma, gamma_c, gamma_s) - gamma_c) with b >= 0 (above
 gamma_c the spread and the flat fraction can only grow) and an optional
 upper corner gamma_s where the statistic levels off again (a flat fraction
 cannot pass 1; one parameter more, used when it pays); a statistic whose
-best b is negative (or that does not beat a constant) is a constant at that
-gamma_c. p counts gamma_c, a of each statistic, b of each that rises and
+best b is negative (or whose slope lowers chi^2 by less than ln N) is a
+constant at that gamma_c. p counts gamma_c, a of each statistic, b of each that rises and
 each gamma_s used; BIC = chi^2 + p ln N. The hinge is
 chosen when its BIC is lower than the smooth one's by more than `bic_margin`
 (6). gamma_c, on a grid of 201 values between the second-lowest and the
@@ -250,7 +250,8 @@ def _channel_costs(g, y, se, grid, logN, cap):
         cost = np.where(better, best, cost)
         b = np.where(better, b_r[np.arange(grid.size), j], b)
         gs = np.where(better, caps[j], gs)
-    flat = ~np.isfinite(cost) | (cost > chi_c)  # b <= 0 or no better than a constant
+    # b <= 0, or a slope that does not pay for its parameter: a constant here.
+    flat = ~np.isfinite(cost) | (cost + logN >= chi_c)
     cost = np.where(flat, chi_c, cost)
     b = np.where(flat, 0.0, b)
     gs = np.where(flat, math.inf, gs)
