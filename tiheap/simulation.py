@@ -35,7 +35,7 @@ __all__ = ["PooledLattices", "Simulation", "advance", "kernel_schedule", "mass_q
 #: RK4 steps per kernel launch of each flight schedule (kernels/flight.py);
 #: the host checks `flying_total` after each launch. Steps after the last
 #: landing are exact no-ops, so this changes only speed.
-STEPS_PER_LAUNCH = {"rows": 4, "replicas": 64, "sites": 8}
+STEPS_PER_LAUNCH = {"rows": 32, "replicas": 64, "sites": 8}
 #: Below this many sites per CPU thread the whole flight of a replica runs as
 #: one task ("replicas"): the fixed cost of a parallel pass (~50-70 us here)
 #: is then more than the work it would split.

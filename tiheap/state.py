@@ -65,6 +65,21 @@ class State:
             self.ring_ah = ti.field(ti.f32, (R, nb, 4, L))
             self.ring_fly = ti.field(ti.i32, (R, nb, 4, L))
             self.block_flying = ti.field(ti.i32, (R, nb))
+            # Skipping resting blocks (flight._block): per block, the flying sites of
+            # each buffer in all, in its first and in its last row; whether its
+            # output buffer is known to be at rest; steps computed and skipped.
+            self.blk_fly = ti.field(ti.i32, (R, 2, nb, 3))
+            self.blk_clean = ti.field(ti.i32, (R, nb))
+            self.blk_work = ti.field(ti.i32, (R, nb))
+            self.blk_skip = ti.field(ti.i32, (R, nb))
+            self.skip_rest = ti.field(ti.i32, ())  # 1: skip resting blocks (same bits)
+            self.skip_rest[None] = 1
+            # The "rows" schedule's team (flight.steps_rows): one member per CPU
+            # thread, counters of blocks claimed and done, flying sites per step.
+            self.team = _threads()
+            self.team_done = ti.field(ti.i32, ())
+            self.team_fly = ti.field(ti.i32, TEAM_MAX_STEPS)
+            self.team_claim = ti.field(ti.i32, (TEAM_MAX_STEPS, self.team))
             # The avalanche's rows: quanta and densities of three rows (padded),
             # x-face fluxes of two rows, y-face fluxes of one; steep flags per
             # block for the last two sweeps.
@@ -148,6 +163,46 @@ class State:
                              f"expected {(self.R, self.L, self.L)}")
         self.nq.from_numpy(nq.astype(np.int32))
 
+    @property
+    def skip(self) -> bool:
+        """Whether the flight skips row blocks where nothing flies or can lift off
+        (the same bits either way; on by default)."""
+        return self.site_parallel is False and bool(self.skip_rest[None])
+
+    @skip.setter
+    def skip(self, on: bool) -> None:
+        if not self.site_parallel:
+            self.skip_rest[None] = int(bool(on))
+
+    def skip_stats(self) -> dict[str, int | float]:
+        """Row-block steps the flight computed and skipped since the State was made
+        (or `reset_skip_stats`), and the fraction skipped, weighted by rows."""
+        if self.site_parallel:
+            return {"computed": 0, "skipped": 0, "fraction": 0.0}
+        rows = np.diff(np.arange(self.blocks + 1) * self.L // self.blocks)
+        work = self.blk_work.to_numpy().astype(np.int64)
+        skip = self.blk_skip.to_numpy().astype(np.int64)
+        total = float(((work + skip) * rows).sum())
+        return {"computed": int(work.sum()), "skipped": int(skip.sum()),
+                "fraction": float((skip * rows).sum()) / total if total else 0.0}
+
+    def reset_skip_stats(self) -> None:
+        if not self.site_parallel:
+            self.blk_work.fill(0)
+            self.blk_skip.fill(0)
+
+
+#: Most RK4 steps of one "rows" launch (flight.steps_rows).
+TEAM_MAX_STEPS = 64
+
+
+def _threads() -> int:
+    """CPU threads Taichi runs on (1 before tiheap.backend.init)."""
+    from . import backend
+
+    arch = backend.current()
+    return max(1, (arch.threads if arch is not None else None) or 1)
+
 
 def row_blocks(L: int) -> int:
     """Row blocks of the CPU flight: about 64 rows each (the three halo rows a
@@ -175,5 +230,6 @@ def acquire(L: int, R: int = 1, site_parallel: bool = False, blocks: int | None 
 def release(state: State) -> None:
     """Give a State back for reuse; its contents are overwritten by the next user."""
     state.schedule = None
+    state.skip = True
     key = (state.L, state.R, state.site_parallel, state.blocks)
     _pool.setdefault(key, []).append(state)

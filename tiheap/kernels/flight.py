@@ -154,7 +154,27 @@ def count_flying(s: ti.template()):
             if s.flying[r, i, j] != 0:
                 c += 1
         s.row_flying[r, i] = c
+    if ti.static(not s.site_parallel):
+        _block_counts(s)
     _tally_flying(s, s.row_flying)
+
+
+@ti.func
+def _block_counts(s: ti.template()):
+    """After the launch: each row block's flying sites in buffer 0, in all, in its
+    first and in its last row (what `_block` decides on), from the row counts."""
+    L = ti.static(s.nq.shape[1])
+    nb = ti.static(s.ring_u.shape[1])
+    for r, b in s.block_flying:
+        i0 = b * L // nb
+        i1 = (b + 1) * L // nb
+        c = 0
+        for i in range(i0, i1):
+            c += s.row_flying[r, i]
+        s.blk_fly[r, 0, b, 0] = c
+        s.blk_fly[r, 0, b, 1] = s.row_flying[r, i0]
+        s.blk_fly[r, 0, b, 2] = s.row_flying[r, i1 - 1]
+        s.blk_clean[r, b] = 0  # buffer 1 holds the last shake's flight
 
 
 @ti.func
@@ -293,9 +313,9 @@ def _bounce_row(s: ti.template(), hi: ti.template(), uo: ti.template(), ho: ti.t
 @ti.func
 def _advance_rows(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32, i0: ti.i32,
                   i1: ti.i32, step: ti.i32, dt: ti.f32, nu: ti.f32, xi: ti.f32,
-                  n0sq: ti.f32, n1sq: ti.f32) -> ti.i32:
+                  n0sq: ti.f32, n1sq: ti.f32) -> ti.math.ivec3:
     """RK4 step `step` of rows i0..i1-1 of replica r, with the ring buffers of block b.
-    Returns how many of those sites fly at its end."""
+    Returns how many of those sites fly at its end: in all, in row i0, in row i1 - 1."""
     ui, hi, fi = ti.static(buffers(s, parity))
     uo, ho, fo = ti.static(buffers(s, 1 - parity))
     target = ti.static(scatter_buffer(s, parity))
@@ -305,6 +325,8 @@ def _advance_rows(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32,
     for t in range(i0 - 4, i0 - 2):
         _load_u(s, ui, r, b, t)
     flying = 0
+    first = 0
+    last = 0
     # Iteration t: stage 1 of row t, 2 of t-1, 3 of t-2, 4 of t-3 (each needs the
     # previous stage on the rows around it, computed in the iterations before).
     for t in range(i0 - 3, i1 + 3):
@@ -317,27 +339,132 @@ def _advance_rows(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32,
         if t - 3 >= i0:
             row = t - 3
             fl = _stage4(s, hi, uo, ho, fo, fold, r, b, row, nu, sixth)
-            flying += fl[0]
+            n = fl[0]
             if fl[1] > 0:
-                flying -= _bounce_row(s, hi, uo, ho, fo, target, r, b, row, step, dt, xi,
-                                      n0sq, n1sq)
-    return flying
+                n -= _bounce_row(s, hi, uo, ho, fo, target, r, b, row, step, dt, xi,
+                                 n0sq, n1sq)
+            flying += n
+            if row == i0:
+                first = n
+            if row == i1 - 1:
+                last = n
+    return ti.math.ivec3(flying, first, last)
+
+
+@ti.func
+def _rest_rows(s: ti.template(), parity: ti.template(), r: ti.i32, i0: ti.i32, i1: ti.i32,
+               clean: ti.i32):
+    """Step of rows i0..i1-1 of replica r where nothing flies and nothing can lift off:
+    it only folds the previous step's hops into the density. Every site there rests
+    with h = u = 0 in the input buffer; the output buffer holds the same unless the
+    block computed the step before (`clean` 0), when it is written."""
+    L = ti.static(s.nq.shape[1])
+    uo, ho, fo = ti.static(buffers(s, 1 - parity))
+    fold = ti.static(scatter_buffer(s, 1 - parity))
+    for t in range(i0, i1):
+        for j in range(L):
+            f = fold[r, t, j]
+            if f != 0:
+                s.nq[r, t, j] = s.nq[r, t, j] + f
+                fold[r, t, j] = 0
+        if clean == 0:
+            for j in range(L):
+                uo[r, t, j] = 0.0
+                ho[r, t, j] = 0.0
+                fo[r, t, j] = ti.i8(0)
+
+
+@ti.func
+def _block(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32, step: ti.i32,
+           dt: ti.f32, nu: ti.f32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32) -> ti.i32:
+    """RK4 step `step` of row block b of replica r (rows b L / nb .. (b + 1) L / nb - 1);
+    returns how many of its sites fly at its end.
+
+    Skipping (`s.skip_rest` set): a site that rests (h = u = 0) lifts off only if
+    a neighbour's u makes nu Lap(u) - 1 > 0, so not when it and its four
+    neighbours rest. A block none of whose sites fly, and in which neither the
+    last row of the block above nor the first row of the block below flies, thus
+    computes the step to exactly what it had: it only folds (`_rest_rows`). The
+    counts of the input buffer's blocks and edge rows (`s.blk_fly[r, parity]`)
+    decide; this step writes those of the output buffer."""
+    L = ti.static(s.nq.shape[1])
+    nb = ti.static(s.ring_u.shape[1])
+    i0 = b * L // nb
+    i1 = (b + 1) * L // nb
+    bm = (b + nb - 1) % nb
+    bp = (b + 1) % nb
+    F = ti.static(s.blk_fly)
+    wake = F[r, parity, b, 0] + F[r, parity, bm, 2] + F[r, parity, bp, 1]
+    out = ti.math.ivec3(0, 0, 0)
+    if wake > 0 or s.skip_rest[None] == 0:
+        out = _advance_rows(s, parity, r, b, i0, i1, step, dt, nu, xi, n0sq, n1sq)
+        s.blk_clean[r, b] = 0
+        s.blk_work[r, b] = s.blk_work[r, b] + 1
+    else:
+        _rest_rows(s, parity, r, i0, i1, s.blk_clean[r, b])
+        s.blk_clean[r, b] = 1
+        s.blk_skip[r, b] = s.blk_skip[r, b] + 1
+    for c in ti.static(range(3)):
+        F[r, 1 - parity, b, c] = out[c]
+    return out[0]
 
 
 @ti.kernel
 def steps_rows(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f32, nu: ti.f32,
                xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
-    """2 npairs RK4 steps from step index `step0`, one pass each: every (replica,
-    row block) is a task. Replicas in which nothing flew at the start are skipped."""
-    L = ti.static(s.nq.shape[1])
+    """Up to 2 npairs RK4 steps from step index `step0` (even), all in one launch: a team
+    of `s.team` tasks (one per CPU thread) works through the (replica, row block)
+    pairs of each step, member w first taking those of its own share (so a block's
+    rows stay in the cache of the core that computed them the step before), then
+    any left in the others'. A member waits for every block of step k to be done
+    before it takes one of step k + 1 (a step reads its neighbours' rows and
+    folds hops scattered anywhere), by spinning on an atomic counter: no return
+    to the host or the thread pool between steps. Blocks are claimed, never
+    assigned, so a member that starts late (or never) only leaves more work to
+    the others: nothing can wait for it. The team stops after a pair of steps at
+    whose end nothing flies in any replica (later steps would change nothing;
+    the remaining hops are folded by `land_hops`). Replicas in which nothing flew at
+    the start are skipped."""
+    T = ti.static(s.team)
     nb = ti.static(s.ring_u.shape[1])
-    for k in ti.static(range(2 * npairs)):
-        ti.loop_config(block_dim=1)  # one task per block (the default chunk is larger)
-        for r, b in ti.ndrange(s.seed.shape[0], nb):
-            if s.busy[r] != 0:
-                s.block_flying[r, b] = _advance_rows(
-                    s, k % 2, r, b, b * L // nb, (b + 1) * L // nb, step0 + k, dt, nu, xi,
-                    n0sq, n1sq)
+    NB = s.seed.shape[0] * nb
+    for _ in range(1):
+        s.team_done[None] = 0
+        for k in range(2 * npairs):
+            s.team_fly[k] = 0
+            for w in range(T):
+                s.team_claim[k, w] = 0
+    ti.loop_config(block_dim=1)  # one task per member
+    for w in range(T):
+        k = 0
+        while k < 2 * npairs:
+            if k > 0:
+                # Spin until step k - 1 is done (an atomic read: never hoisted).
+                while ti.atomic_add(s.team_done[None], 0) < k * NB:
+                    pass
+                if k % 2 == 0 and ti.atomic_add(s.team_fly[k - 1], 0) == 0:
+                    break  # after a pair: the state is in buffer 0
+            for hh in range(T):
+                h = (w + hh) % T
+                start = h * NB // T
+                count = (h + 1) * NB // T - start
+                while True:
+                    x = ti.atomic_add(s.team_claim[k, h], 1)
+                    if x >= count:
+                        break
+                    r = (start + x) // nb
+                    b = (start + x) % nb
+                    n = 0
+                    if s.busy[r] != 0:
+                        if k % 2 == 0:
+                            n = _block(s, 0, r, b, step0 + k, dt, nu, xi, n0sq, n1sq)
+                        else:
+                            n = _block(s, 1, r, b, step0 + k, dt, nu, xi, n0sq, n1sq)
+                        s.block_flying[r, b] = n
+                        if n > 0:
+                            ti.atomic_add(s.team_fly[k], n)
+                    ti.atomic_add(s.team_done[None], 1)
+            k += 1
     _tally_flying(s, s.block_flying)
 
 
@@ -345,8 +472,9 @@ def steps_rows(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f3
 def steps_replicas(s: ti.template(), npairs: ti.i32, step0: ti.i32, dt: ti.f32, nu: ti.f32,
                    xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
     """Up to 2 npairs RK4 steps from step index `step0`: each replica is one task
-    that steps its whole lattice until nothing flies (no hand-off between steps)."""
-    L = ti.static(s.nq.shape[1])
+    that steps its lattice, row block after row block, until nothing flies (no
+    hand-off between steps)."""
+    nb = ti.static(s.ring_u.shape[1])
     ti.loop_config(block_dim=1)  # one task per replica (the default chunk is larger)
     for r in range(s.seed.shape[0]):
         if s.busy[r] != 0:
@@ -354,8 +482,11 @@ def steps_replicas(s: ti.template(), npairs: ti.i32, step0: ti.i32, dt: ti.f32, 
             p = 0
             while p < npairs and flying > 0:
                 k = step0 + 2 * p
-                _advance_rows(s, 0, r, 0, 0, L, k, dt, nu, xi, n0sq, n1sq)
-                flying = _advance_rows(s, 1, r, 0, 0, L, k + 1, dt, nu, xi, n0sq, n1sq)
+                for b in range(nb):
+                    _block(s, 0, r, b, k, dt, nu, xi, n0sq, n1sq)
+                flying = 0
+                for b in range(nb):
+                    flying += _block(s, 1, r, b, k + 1, dt, nu, xi, n0sq, n1sq)
                 p += 1
             s.flying_count[r] = flying
             s.busy[r] = 1 if flying > 0 else 0
