@@ -122,36 +122,74 @@ def test_depinning_threshold_of_a_uniform_layer(impl, factor, moves):
 
 def _flight_state(seed: int):
     """A mid-flight state: random heights, velocities and flying sites (some
-    land within the step, some resting ones are pulled up)."""
+    land within the step, some resting ones are pulled up), and a band of
+    resting rows (rows 6-8 have no flying site in themselves or a neighbour
+    row: the Numba script skips them)."""
     rng = np.random.default_rng(seed)
     n = rng.uniform(0.2, 2.5, (L, L))
     fly = rng.random((L, L)) < 0.7
+    fly[5:10] = False
     u = np.where(fly, rng.uniform(-1.5, 2.0, (L, L)), 0.0)
     h = np.where(fly, rng.uniform(0.0, 0.03, (L, L)), 0.0)
     return n, u, h, fly
 
 
 @pytest.mark.parametrize("nblk", [1, 3])
-def test_flight_step_same_in_both_baselines(nb, nblk):
-    m = Model()
+@pytest.mark.parametrize("dt", [0.01, 0.04])
+def test_flight_step_same_in_both_baselines(nb, nblk, dt):
+    """One RK4 step of the Numba script (the nested form of RK4 for the step's
+    affine system, row skipping, bounce lists) against the NumPy script's
+    classical tableau: the same u, h, flying sites and set-aside masses."""
+    m = Model(dt=dt)
     n, u, h, fly = _flight_state(5)
     n1, fly1 = n.copy(), fly.copy()
     h1, u1 = ns.flight_step(n1, h.copy(), u.copy(), fly1, m, np.random.default_rng(0))
-    n2, w = n.copy(), fly.astype(np.float64)
-    u2, h2, w2, pm, pr = (np.zeros((L, L)) for _ in range(5))
-    rows = np.zeros(L, np.int64)
+    n2 = n.copy()
+    cnt = fly.sum(axis=1).astype(np.int64)
+    u2, h2 = np.full((L, L), 7.0), np.full((L, L), 7.0)  # stale values must be overwritten
+    cnt2 = np.full(L, L, np.int64)
+    bsite, bmass, brmax = np.zeros(L * L, np.int64), np.zeros(L * L), np.zeros(L * L)
+    bcount = np.zeros(nblk, np.int64)
     work = np.zeros((nblk, nb._NBUF, L))
-    nfly = nb._flight_step(n2, u.copy(), h.copy(), w, u2, h2, w2, pm, pr, rows, work,
-                           m.nu, m.dt, m.xi, m.n0sq, m.n1sq)
+    nfly = nb._flight_step(n2, u.copy(), h.copy(), cnt, u2, h2, cnt2, bsite, bmass, brmax,
+                           bcount, work, m.nu, m.dt, m.xi, m.n0sq, m.n1sq)
     landed = (h + m.dt * u < 0) & fly
     assert landed.sum() > 5 and (fly1 & ~fly).any()  # landings and lift-offs happened
+    assert not fly1[6:9].any()  # the skipped rows stayed at rest
     np.testing.assert_allclose(u2, u1, rtol=0, atol=1e-13)
     np.testing.assert_allclose(h2, h1, rtol=0, atol=1e-13)
-    assert np.array_equal(w2 > 0, fly1) and nfly == fly1.sum()
-    bounced = pr > 0
-    assert bounced.any() and np.all(n2[bounced] == 0.0)
-    np.testing.assert_array_equal(pm[bounced], n[bounced])
-    assert np.array_equal(rows > 0, bounced.any(axis=1))
+    assert np.array_equal((u2 != 0) | (h2 != 0), fly1) and nfly == fly1.sum()  # rest: u = h = 0
+    np.testing.assert_array_equal(cnt2, fly1.sum(axis=1))
+    sites = np.concatenate([bsite[(b * L // nblk) * L:][:bcount[b]] for b in range(nblk)])
+    masses = np.concatenate([bmass[(b * L // nblk) * L:][:bcount[b]] for b in range(nblk)])
+    assert sites.size > 0 and np.all(np.diff(sites) > 0)  # row-major order
+    bounced = np.zeros(L * L, bool)
+    bounced[sites] = True
+    bounced = bounced.reshape(L, L)
+    assert np.all(n2[bounced] == 0.0) and np.array_equal(n2[~bounced], n[~bounced])
+    np.testing.assert_array_equal(masses, n.reshape(-1)[sites])
+    # the NumPy script's bouncers are the sites that landed and still fly
+    assert np.array_equal(bounced, landed & fly1)
+
+
+def test_numba_hops_conserve_mass_and_stay_in_range(nb):
+    """The serial scatter: every packet lands within trunc(Rmax) of its site
+    (periodically), whole grains first and the leftover last, mass exact."""
+    n = np.zeros((L, L))
+    bsite = np.zeros(L * L, np.int64)
+    bmass, brmax = np.zeros(L * L), np.zeros(L * L)
+    bsite[:2], bmass[:2], brmax[:2] = [0, 5 * L + 5], [2.75, 3.0], [3.5, 2.0]
+    bcount = np.array([2], np.int64)
+    rng = np.array([12345], np.uint64)
+    packets = nb._scatter(n, bsite, bmass, brmax, bcount, rng)
+    assert packets == 3 + 3  # floor(m) + 1, without the empty leftover of m = 3
+    assert n.sum() == pytest.approx(5.75, abs=1e-15) and bcount[0] == 0
+    i, j = np.nonzero(n)
+    di = np.minimum(i, L - i)  # periodic distance from site (0, 0) ...
+    near0 = (di <= 3) & (np.minimum(j, L - j) <= 3)
+    near5 = (np.abs(i - 5) <= 2) & (np.abs(j - 5) <= 2)  # ... and from (5, 5)
+    assert np.all(near0 | near5)
+    assert rng[0] != 12345  # the stream advanced
 
 
 def test_numba_result_does_not_depend_on_threads(nb):
@@ -215,3 +253,10 @@ def test_agreement_summary_and_table():
     assert "z(numpy)" in table and len(table.splitlines()) == 3
     with pytest.raises(ValueError, match="unknown implementation"):
         ln_volumes("fortran", 8, GAMMA, 1, [0])
+
+
+def test_baselines_default_to_tiheaps_dt():
+    """Equal numerics by default: a timing against tiheap compares the same step."""
+    from tiheap.params import Params
+
+    assert Model().dt == Params().dt

@@ -213,17 +213,31 @@ def test_gpu_falls_back_to_cpu_with_a_warning(tmp_path):
         assert "falling back to cpu" in r.stderr
 
 
+def strict_json(text: str):
+    """json.loads that refuses NaN and Infinity (which Python writes by default
+    and most other parsers reject)."""
+    import json
+
+    def refuse(constant: str):
+        raise ValueError(f"non-standard JSON constant {constant}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_strict_json_refuses_nan():
+    with pytest.raises(ValueError, match="NaN"):
+        strict_json('{"x": NaN}')
+
+
 def test_bench_runs_and_checks_its_comparisons(tmp_path):
     """The bench command on a tiny workload: every number is there, and both
     comparisons (NumPy reference, batched replicas) find identical results."""
-    import json
-
     out = tmp_path / "bench.json"
     r = tiheap("bench", "--L", "8", "--shakes", "1", "--repeats", "1", "--threads", "1",
                "--reference-L", "8", "--replicas", "3", "--replica-L", "8", "--json", str(out))
     assert r.returncode == 0, r.stderr
     assert "identical result: True" in r.stdout and "per parallel pass" in r.stdout
-    res = json.loads(out.read_text())
+    res = strict_json(out.read_text())
     (row,) = res["L"]
     from tiheap.sweep.grouping import BYTES_PER_SITE
 
@@ -233,6 +247,42 @@ def test_bench_runs_and_checks_its_comparisons(tmp_path):
     assert res["batch"]["R"] == 3 and res["machine"]["pass_overhead_us"] > 0
     bad = tiheap("bench", "--replicas", "-1")
     assert bad.returncode == 2 and "--replicas >= 0" in bad.stderr
+    bad = tiheap("bench", "--threads", "1", "0")
+    assert bad.returncode == 2 and "--threads >= 1" in bad.stderr
+
+
+def test_bench_baselines_and_thread_scaling_without_numba(tmp_path):
+    """`bench --baselines --threads 1 2` where numba cannot be imported: the
+    equal-dt table comes first, the step study's gain after it under its own
+    label, then the thread scaling; the Numba numbers are null (strict JSON)."""
+    fake = tmp_path / "nonumba" / "numba"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text('raise ImportError("numba is blocked for this test")\n')
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(fake.parent), str(ROOT)]))
+    out = tmp_path / "bench.json"
+    r = subprocess.run([sys.executable, "-m", "tiheap", "bench", "--L", "8", "--shakes", "1",
+                        "--repeats", "1", "--threads", "1", "2", "--reference-L", "0",
+                        "--baselines", "8", "--agreement-seeds", "2", "--json", str(out)],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr
+    text = r.stdout
+    equal, study, scaling = (text.index("vs baselines at the same dt = 0.04"),
+                             text.index("what tiheap's step study gained"),
+                             text.index("thread scaling"))
+    assert equal < study < scaling and "Numba baseline skipped" in text
+    res = strict_json(out.read_text())
+    assert set(res["threads"]) == {"1", "2"}
+    for t in ("1", "2"):
+        (row,) = res["threads"][t]["baselines"]["rows"]
+        assert row["dt"] == 0.04 and row["numba_s"] is None and row["vs_numba"] is None
+        assert row["tiheap_s"] > 0 and row["numpy_s"] > 0 and row["vs_numpy"] > 0
+        assert row["study_dt"] == 0.01 and row["step_study_gain"] > 0
+        assert "agreement" not in res["threads"][t]  # done once, below
+    whats = [row["what"] for row in res["scaling"]]
+    assert whats == ["tiheap, shakes 1-1", "tiheap, shakes 6-15", "Numba script, shakes 6-15"]
+    assert res["scaling"][0]["speedup"]["1"] == 1.0 and res["scaling"][0]["speedup"]["2"] > 0
+    assert res["scaling"][2]["seconds"] == {"1": None, "2": None}
+    assert set(res["agreement"]) == {"tiheap", "numpy"}
 
 
 def test_guard_trip_exits_3_and_keeps_the_last_good_state(tmp_path):

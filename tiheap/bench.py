@@ -26,9 +26,21 @@ cache; kernels/flight.py):
 With `--baselines`, the same model written without tiheap (tiheap.baselines:
 a vectorized NumPy script and a Numba script) is timed in the same run, per
 shake over a window of shakes (a run to the window's end minus a run to its
-start, from the same seed), at each `--baseline-L`; and the mean ln V(k) of
-a few seeds of each is compared with tiheap's (statistical agreement, not
-bitwise: the baselines use float64, dt = 0.01 and their own random numbers).
+start, from the same seed 1), at each `--baseline-L`, all at tiheap's default
+dt: those ratios are the comparison of implementations and come first.
+tiheap at dt = 0.01 against its default dt follows as a separate table, the
+gain of its step-convergence study (docs/model.md), which is a property of
+the numerics, not of the code. The mean ln V(k) of a few seeds of each is
+then compared with tiheap's (statistical agreement, not bitwise: the
+baselines use float64 and their own random numbers).
+
+With several `--threads` (e.g. `--threads 1 2`) the whole bench runs once per
+thread count, each in its own process, and a table of seconds per shake and
+speed-ups over the first count follows (tiheap, and the Numba script where
+`--baselines` is given).
+
+The JSON is strict (output.jsonio): a number that could not be measured
+(numba not installed, NumPy above its size limit) is null.
 
 With `--replicas R`, R runs (seeds 0..R-1) of that workload at one L are
 timed one after the other and then together in one `Batch`, and the final
@@ -54,7 +66,7 @@ FLIGHT_BYTES_PER_SITE_STEP = {"replicas": 34, "rows": 34, "sites": 122}
 AVALANCHE_BYTES_PER_SITE_SWEEP = {"replicas": 8, "rows": 8, "sites": 12}
 #: Shake windows (first, last) of the baseline comparison: the issue that asked
 #: for it timed shakes 6-15 at L = 128 and 2-4 at L = 512.
-BASELINE_WINDOWS = {128: (5, 15), 512: (1, 4)}
+BASELINE_WINDOWS = {128: (5, 15), 512: (1, 4), 1024: (1, 3)}
 
 
 def numpy_copy_bandwidth(nbytes: int = 256 << 20, repeats: int = 5) -> float:
@@ -219,9 +231,17 @@ def batch_ratio(L: int, R: int, shakes: int) -> dict:
             "same_result": bool(np.array_equal(np.stack(alone), together))}
 
 
-#: tiheap's step before the convergence study doubled it: the bench also times
-#: tiheap at this dt, for a comparison with the baselines at equal code quality.
-OLD_DT = 0.02
+#: The baselines' comparison: seed 1, gamma = 10 (the windows and seed of issue #18).
+BASELINE_SEED = 1
+#: The smaller step of tiheap's step study (docs/model.md: dt = 0.04 was chosen
+#: against 0.02 and 0.01). The bench times tiheap at it too, to show what the
+#: study buys, apart from the comparison of implementations at equal dt.
+STUDY_DT = 0.01
+#: tiheap and the Numba script: the fastest of this many timings of each run (the
+#: NumPy script, 10-40 times slower, is timed once).
+TIMING_REPEATS = 2
+#: The NumPy script is timed up to this L (about 16 s per shake at L = 1024).
+NUMPY_MAX_L = 512
 
 
 def _tiheap_run(L: int, gamma: float, shakes: int, seed: int = 0,
@@ -239,9 +259,21 @@ def baseline_window(L: int) -> tuple[int, int]:
     return BASELINE_WINDOWS.get(L, (1, 4) if L > 128 else (5, 15))
 
 
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return a / b if a is not None and b is not None and b > 0 else None
+
+
+def _fmt(x: float | None, spec: str, suffix: str = "") -> str:
+    return "-" if x is None else f"{x:{spec}}{suffix}"
+
+
 def baseline_ratios(Ls: list[int], threads: int | None, out=sys.stdout) -> dict:
-    """Seconds per shake of tiheap and of both baselines over the same window of
-    shakes (gamma = 10, seed 0), in this run, and the ratios."""
+    """Seconds per shake of tiheap and of both baselines at the same dt (tiheap's
+    default) over the same window of shakes (gamma = 10, seed `BASELINE_SEED`), in
+    this run, and their ratios; then, separately, tiheap at `STUDY_DT` against its
+    default dt: what the step study gained, which is no property of the code.
+    A baseline that cannot run here (numba missing, or NumPy above `NUMPY_MAX_L`)
+    has None for its numbers."""
     from .baselines import common, numpy_script
 
     try:
@@ -251,39 +283,57 @@ def baseline_ratios(Ls: list[int], threads: int | None, out=sys.stdout) -> dict:
         print(f"Numba baseline skipped: {e}", file=out)
     from .params import Params
 
-    rows = []
     dt = Params().dt
-    print(f"vs baselines (gamma = 10, seed 0; seconds per shake over the same shakes, a run "
-          f"to the last minus a run to the first; tiheap at its dt = {dt:g} and at "
-          f"dt = {OLD_DT:g}, the baselines at dt = 0.01, float64):", file=out)
-    print(f"{'L':>6} {'shakes':>7} {'tiheap':>8} {'dt=' + str(OLD_DT):>8} {'Numba':>8} "
-          f"{'NumPy':>8} {'tiheap vs Numba':>15} {'tiheap vs NumPy':>15} "
-          f"{'(dt=' + str(OLD_DT) + ' vs Numba)':>20}", file=out)
+    seed = BASELINE_SEED
+    rows = []
+    print(f"vs baselines at the same dt = {dt:g} (RK4, the same model: gamma = 10, seed "
+          f"{seed}; seconds per shake over the same shakes, a run to the last minus a run "
+          f"to the first; the baselines in float64, Numba on {threads or 'all'} "
+          f"thread(s), NumPy on one core):", file=out)
+    print(f"{'L':>6} {'shakes':>7} {'tiheap':>8} {'Numba':>8} {'NumPy':>8} "
+          f"{'tiheap vs Numba':>15} {'tiheap vs NumPy':>15}", file=out)
     for L in Ls:
         first, last = baseline_window(L)
-        row = {"L": L, "first": first, "last": last, "dt": dt}
+        row = {"L": L, "first": first, "last": last, "dt": dt, "seed": seed,
+               "threads": threads}
         _tiheap_run(L, 10.0, 1)  # compile at this L (the kernels are specialised per shape)
-        row["tiheap_s"] = common.seconds_per_shake(_tiheap_run, L, 10.0, first, last)
-        row["tiheap_old_dt_s"] = common.seconds_per_shake(_tiheap_run, L, 10.0, first, last,
-                                                          dt=OLD_DT)
-        row["numba_s"] = (numba_script.seconds_per_shake(L, 10.0, first, last, threads=threads)
-                          if numba_script else float("nan"))
-        row["numpy_s"] = numpy_script.seconds_per_shake(L, 10.0, first, last)
-        row["vs_numba"] = row["numba_s"] / row["tiheap_s"]
-        row["vs_numpy"] = row["numpy_s"] / row["tiheap_s"]
-        row["old_dt_vs_numba"] = row["numba_s"] / row["tiheap_old_dt_s"]
+        row["tiheap_s"] = common.seconds_per_shake(_tiheap_run, L, 10.0, first, last, seed,
+                                                   repeats=TIMING_REPEATS)
+        row["numba_s"] = (numba_script.seconds_per_shake(L, 10.0, first, last, seed,
+                                                         threads=threads,
+                                                         repeats=TIMING_REPEATS, dt=dt)
+                          if numba_script else None)
+        row["numpy_s"] = (numpy_script.seconds_per_shake(L, 10.0, first, last, seed, dt=dt)
+                          if L <= NUMPY_MAX_L else None)
+        row["vs_numba"] = _ratio(row["numba_s"], row["tiheap_s"])
+        row["vs_numpy"] = _ratio(row["numpy_s"], row["tiheap_s"])
         rows.append(row)
         print(f"{L:>6} {first + 1:>3}-{last:<3} {row['tiheap_s']:>8.3f} "
-              f"{row['tiheap_old_dt_s']:>8.3f} {row['numba_s']:>8.3f} {row['numpy_s']:>8.2f} "
-              f"{row['vs_numba']:>14.2f}x {row['vs_numpy']:>14.1f}x "
-              f"{row['old_dt_vs_numba']:>19.2f}x", file=out, flush=True)
-    return {"rows": rows}
+              f"{_fmt(row['numba_s'], '>8.3f')} {_fmt(row['numpy_s'], '>8.2f')} "
+              f"{_fmt(row['vs_numba'], '>14.2f', 'x')} {_fmt(row['vs_numpy'], '>14.1f', 'x')}",
+              file=out, flush=True)
+    print(f"what tiheap's step study gained (not a comparison of implementations: the same "
+          f"code at dt = {STUDY_DT:g}, a step its convergence study showed gives the same "
+          f"ensembles, against its default dt = {dt:g}):", file=out)
+    print(f"{'L':>6} {'shakes':>7} {'dt=' + format(dt, 'g'):>8} {'dt=' + format(STUDY_DT, 'g'):>8} "
+          f"{'gain':>8}", file=out)
+    for row in rows:
+        L, first, last = row["L"], row["first"], row["last"]
+        row["tiheap_study_dt_s"] = common.seconds_per_shake(_tiheap_run, L, 10.0, first, last,
+                                                            seed, repeats=TIMING_REPEATS,
+                                                            dt=STUDY_DT)
+        row["study_dt"] = STUDY_DT
+        row["step_study_gain"] = _ratio(row["tiheap_study_dt_s"], row["tiheap_s"])
+        print(f"{L:>6} {first + 1:>3}-{last:<3} {row['tiheap_s']:>8.3f} "
+              f"{row['tiheap_study_dt_s']:>8.3f} {_fmt(row['step_study_gain'], '>7.2f', 'x')}",
+              file=out, flush=True)
+    return {"dt": dt, "seed": seed, "rows": rows}
 
 
 def baseline_agreement(threads: int | None, out=sys.stdout, L: int = 32, shakes: int = 20,
                        seeds: int = 8) -> dict:
     """Mean ln V(k) +- standard error of tiheap and the baselines (independent seeds'
-    ensembles of each), with z-scores against tiheap."""
+    ensembles of each, all at tiheap's dt), with z-scores against tiheap."""
     from .baselines import agreement, format_agreement
 
     impls = ["tiheap", "numpy"]
@@ -300,12 +350,87 @@ def baseline_agreement(threads: int | None, out=sys.stdout, L: int = 32, shakes:
     return {impl: {str(k): v for k, v in d.items()} for impl, d in res.items()}
 
 
-def run_bench(Ls: list[int], shakes: int, repeats: int, arch: str, threads: int | None,
-              reference_L: int | None, json_path: Path | None,
+def thread_scaling(threads: list[int], Ls: list[int], shakes: int, repeats: int, arch: str,
+                   reference_L: int | None, json_path: Path | None, out=sys.stdout,
+                   replicas: int = 0, replica_L: int = 128, baselines: list[int] | None = None,
+                   agreement_seeds: int = 8) -> dict:
+    """`bench --threads 1 2 ...`: the whole bench once per thread count, each in its
+    own process (Taichi's thread count is fixed when it starts), then the scaling
+    of tiheap (and of the Numba script) over the thread counts."""
+    import subprocess
+    import tempfile
+
+    per: dict[int, dict] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for t in threads:
+            js = Path(tmp) / f"bench-{t}.json"
+            cmd = [sys.executable, "-m", "tiheap", "bench", "--L", *map(str, Ls),
+                   "--shakes", str(shakes), "--repeats", str(repeats), "--arch", arch,
+                   "--threads", str(t), "--reference-L", str(reference_L or 0),
+                   "--replicas", str(replicas), "--replica-L", str(replica_L),
+                   "--agreement-seeds", "0", "--json", str(js)]
+            if baselines:
+                cmd += ["--baselines", *map(str, baselines)]
+            print(f"--- {t} thread{'s' if t != 1 else ''} (its own process) ---", file=out,
+                  flush=True)
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            print(proc.stdout, end="", file=out, flush=True)
+            if proc.returncode != 0:
+                raise RuntimeError(f"bench with --threads {t} failed:\n{proc.stderr}")
+            per[t] = json.loads(js.read_text())
+    base = threads[0]
+    rows = []
+
+    def add(what: str, L: int, key: str, values: dict[int, float | None]) -> None:
+        rows.append({"what": what, "L": L, "key": key,
+                     "seconds": {str(t): v for t, v in values.items()},
+                     "speedup": {str(t): _ratio(values[base], v) for t, v in values.items()}})
+
+    for i, L in enumerate(Ls):
+        add(f"tiheap, shakes 1-{shakes}", L, "bench",
+            {t: per[t]["L"][i]["seconds_per_shake"] for t in threads})
+    for i, L in enumerate(baselines or []):
+        r = {t: per[t]["baselines"]["rows"][i] for t in threads}
+        window = f"shakes {r[base]['first'] + 1}-{r[base]['last']}"
+        add(f"tiheap, {window}", L, "tiheap_s", {t: r[t]["tiheap_s"] for t in threads})
+        add(f"Numba script, {window}", L, "numba_s", {t: r[t]["numba_s"] for t in threads})
+    print(f"thread scaling (seconds per shake; in brackets the speed-up over {base} "
+          f"thread{'s' if base != 1 else ''}):", file=out)
+    print(f"{'L':>6}  {'':<26}" + "".join(f"{str(t) + ' thr':>18}" for t in threads), file=out)
+    for row in rows:
+        cells = []
+        for t in threads:
+            sec, sp = row["seconds"][str(t)], row["speedup"][str(t)]
+            cells.append(f"{_fmt(sec, '.3f')} ({_fmt(sp, '.2f', 'x')})" if t != base
+                         else _fmt(sec, '.3f'))
+        print(f"{row['L']:>6}  {row['what']:<26}" + "".join(f"{c:>18}" for c in cells),
+              file=out)
+    result = {"threads": {str(t): per[t] for t in threads}, "scaling": rows}
+    if baselines and agreement_seeds:
+        from . import backend
+
+        backend.init(arch, base)
+        result["agreement"] = baseline_agreement(base, out, seeds=agreement_seeds)
+    if json_path:
+        from .output.jsonio import write_json
+
+        write_json(result, json_path)
+    return result
+
+
+def run_bench(Ls: list[int], shakes: int, repeats: int, arch: str,
+              threads: int | list[int] | None, reference_L: int | None, json_path: Path | None,
               out=sys.stdout, replicas: int = 0, replica_L: int = 128,
-              baselines: list[int] | None = None) -> dict:
+              baselines: list[int] | None = None, agreement_seeds: int = 8) -> dict:
+    """The bench (module docstring). Several thread counts: `thread_scaling`."""
     from . import backend
 
+    if isinstance(threads, list | tuple):
+        if len(threads) > 1:
+            return thread_scaling(list(threads), Ls, shakes, repeats, arch, reference_L,
+                                  json_path, out, replicas, replica_L, baselines,
+                                  agreement_seeds)
+        threads = threads[0] if threads else None
     a = backend.init(arch, threads)
     bw = numpy_copy_bandwidth()
     overhead = pass_overhead_us()
@@ -350,7 +475,10 @@ def run_bench(Ls: list[int], shakes: int, repeats: int, arch: str, threads: int 
               f"{br['speedup']:.1f}x; identical result: {br['same_result']}", file=out)
     if baselines:
         result["baselines"] = baseline_ratios(baselines, a.threads, out)
-        result["agreement"] = baseline_agreement(a.threads, out)
+        if agreement_seeds:
+            result["agreement"] = baseline_agreement(a.threads, out, seeds=agreement_seeds)
     if json_path:
-        Path(json_path).write_text(json.dumps(result, indent=1))
+        from .output.jsonio import write_json
+
+        write_json(result, json_path)  # strict: an undefined number is null, never NaN
     return result

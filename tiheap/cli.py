@@ -131,7 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--shakes", type=_number(int), default=5, help="shakes K per repeat")
     b.add_argument("--repeats", type=_number(int), default=3, help="repeats (median)")
     b.add_argument("--arch", default="cpu", choices=ARCHES)
-    b.add_argument("--threads", type=_number(int), default=None, help="CPU threads")
+    b.add_argument("--threads", type=_number(int), nargs="+", default=None,
+                   help="CPU threads; several (e.g. 1 2): the bench once per count, each in "
+                   "its own process, and the thread scaling")
     b.add_argument("--reference-L", type=_number(int), default=32,
                    help="L of the comparison with the NumPy reference (0: skip)")
     b.add_argument("--replicas", type=_number(int), default=0,
@@ -141,7 +143,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="L of the batched-replica comparison")
     b.add_argument("--baselines", type=_number(int), nargs="*", default=None, metavar="L",
                    help="also time the NumPy and Numba scripts of the same model at these L "
-                   "(none given: 128 512) and check that they agree statistically")
+                   "(none given: 128 512), all at tiheap's dt, and check that they agree "
+                   "statistically")
+    b.add_argument("--agreement-seeds", type=_number(int), default=8, metavar="N",
+                   help="seeds per implementation of the --baselines agreement check (0: skip)")
     b.add_argument("--json", type=Path, default=None, help="also write the numbers here")
 
     rp = sub.add_parser("reproduce", help="answer the six standard questions (figures, report)",
@@ -292,9 +297,12 @@ def main(argv: list[str] | None = None) -> int:
                 baselines = [128, 512]
             if baselines and min(baselines) < 8:
                 raise UserError("bench --baselines needs L >= 8")
+            if args.threads is not None and min(args.threads) < 1 or args.agreement_seeds < 0:
+                raise UserError("bench needs --threads >= 1 and --agreement-seeds >= 0")
             run_bench(args.L, args.shakes, args.repeats, args.arch, args.threads,
                       args.reference_L or None, args.json, replicas=args.replicas,
-                      replica_L=args.replica_L, baselines=baselines)
+                      replica_L=args.replica_L, baselines=baselines,
+                      agreement_seeds=args.agreement_seeds)
             return 0
         if args.command == "run" and args.resume is None:
             params, opts = _params_and_options(args)

@@ -16,9 +16,11 @@ import numpy as np
 class Model:
     """Model parameters (docs/model.md's defaults) and the baselines' numerics.
 
-    `dt` is the RK4 step: 0.01, what the physicists' scripts of the speed issue
-    used (tiheap's default is 0.04, chosen by an ensemble convergence study,
-    docs/model.md; 0.02 and 0.01 give the same ensembles).
+    `dt` is the RK4 step: tiheap's default, 0.04 (chosen by an ensemble
+    convergence study, docs/model.md; 0.02 and 0.01 give the same ensembles),
+    so that a timing against tiheap compares the same numerics. Until issue
+    #18 the baselines defaulted to 0.01, the step of the physicists' scripts,
+    which made every ratio against them partly a ratio of step counts.
 
     `avalanche` chooses the relaxation scheme (both explicit, in flux form):
 
@@ -43,7 +45,7 @@ class Model:
     cutoff: float = 0.01
     n0sq: float = 1.0 / 3.0
     n1sq: float = 2.0 / 3.0
-    dt: float = 0.01
+    dt: float = 0.04  # tiheap's Params.dt
     avalanche: str = "adaptive"  # or "limited" (tiheap's scheme)
     avalanche_dt: float = 0.1  # cap on dtau ("adaptive"), the fixed dtau ("limited")
     max_sweeps: int = 1_000_000
@@ -134,22 +136,29 @@ def check_args(L: int, gamma: float, shakes: int, nbar: float, delta: float) -> 
 
 def seconds_per_shake(run: Callable[..., np.ndarray], L: int, gamma: float, first: int,
                       last: int, seed: int = 0, threads: int | None = None,
-                      **model_params: Any) -> float:
+                      repeats: int = 1, **model_params: Any) -> float:
     """Seconds per shake over shakes first+1..last of one run.
 
     Early shakes (a nearly flat layer, long flights) and late ones (heaps)
     cost differently, so this times a run to `last` and a run to `first` from
     the same seed (the same trajectory) and divides the difference by
-    `last - first`. A tiny run first compiles / warms everything up.
+    `last - first`. A tiny run first compiles / warms everything up. With
+    `repeats` > 1 each of the two runs is timed that many times and the
+    fastest counts (what the machine can do; noise only ever adds time).
     """
     if not 0 <= first < last:
         raise ValueError(f"need 0 <= first < last, got first={first}, last={last}")
+    if repeats < 1:
+        raise ValueError(f"need repeats >= 1, got {repeats}")
     run(8, gamma, 1, seed=seed, threads=threads, **model_params)  # compile, warm caches
 
     def timed(k: int) -> float:
-        t = time.perf_counter()
-        run(L, gamma, k, seed=seed, threads=threads, **model_params)
-        return time.perf_counter() - t
+        best = math.inf
+        for _ in range(repeats):
+            t = time.perf_counter()
+            run(L, gamma, k, seed=seed, threads=threads, **model_params)
+            best = min(best, time.perf_counter() - t)
+        return best
 
     t_first = timed(first)
     return (timed(last) - t_first) / (last - first)

@@ -1,25 +1,39 @@
 """The model written for speed in Numba, as a performance-minded physicist
-writes it in a day.
+writes it in a day: the baseline every tiheap ratio is measured against.
 
-Same model and numerics as `numpy_script` (float64, RK4 with dt = 0.01,
-Hermite landing, hops of floor(n) + 1 packets, explicit flux-form avalanche
-with the adaptive step of `common.avalanche_dtau`), but:
+Same model as `numpy_script` (float64, RK4 at the same dt as tiheap, Hermite
+landing, bounces and settling as docs/model.md, hops of floor(n) + 1 packets,
+explicit flux-form avalanche with the adaptive step of
+`common.avalanche_dtau` or tiheap's limited one), with the work organised
+for speed:
 
-* one RK4 step is one parallel pass down the rows. Stage s at row i needs
-  stage s-1 at rows i-1..i+1, so the four stages are pipelined: while stage
-  1 reaches row t, stage 2 works on row t-1, stage 3 on t-2 and the final
-  update (with landings and bounces) on t-3. The stage values live in ring
-  buffers of 3-4 rows that stay in L1/L2 cache. Each thread takes a block
-  of rows and recomputes the few halo rows (3 for stage 1, 2 for stage 2,
-  1 for stage 3) that its first and last rows need, so blocks never wait
-  for each other; the new u, h and flying mask go to separate arrays that
-  are swapped after the step. Every site gets the same arithmetic whatever
-  the blocking, so the result does not depend on the thread count;
-* the hops of the sites that bounced in a step are done serially after the
-  step, with Numba's own np.random (seeded inside the compiled code);
-* an avalanche sweep is two parallel passes: the face fluxes (and the
-  steepest face, a max reduction), then the update. Steepness is decided on
-  squared slopes (no sqrt; only the "limited" scheme's cap takes one).
+* **Flight: one pass per RK4 step.** Within a step the flying mask W is
+  fixed, so the step integrates the affine system u' = W (A u - 1) with
+  A = nu Lap. Classical RK4 of an affine system equals its nested (Horner)
+  form, exactly in real arithmetic:
+
+      v1 = u + dt/4 f(u),  v2 = u + dt/3 f(v1),  v3 = u + dt/2 f(v2),
+      u1 = u + dt f(v3),   h1 = h + dt v3,
+
+  with f(v) = W (nu Lap v - 1) (h1 = h + dt/6 (u + 2 ua + 2 ub + uc) of the
+  classical tableau equals h + dt v3). That is four stencils and no
+  accumulators per site. Stage s at row i needs stage s-1 at rows i-1..i+1,
+  so the four stages are pipelined down the rows: while stage 1 reaches row
+  t, stage 2 works on t-1, stage 3 on t-2 and the update (with landings and
+  bounces) on t-3; stage values live in 3-row rings that stay in L1/L2. Each
+  thread takes a block of rows and recomputes the few halo rows (3, 2, 1)
+  its edges need, so blocks never wait for each other (`prange` over
+  blocks). Rows with no flying site in themselves or a neighbour row cannot
+  change (nothing can pull them up), so they are skipped (per-row flying
+  counts). Every site gets the same arithmetic whatever the blocking: the
+  result does not depend on the thread count.
+* **Hops: serial, after each step**, in row-major order of the sites that
+  bounced (each block lists its bouncers), with splitmix64 random numbers
+  and the direction by rejection in the unit disk (no sin/cos).
+* **Avalanche: one fused pass per sweep.** A block computes each row's face
+  fluxes, the new row, and the steepest face of the *new* field (one halo
+  row each side), which decides the next sweep's adaptive step and whether
+  there is one. The sweeps are exactly `numpy_script.avalanche`'s.
 
 Every compiled function uses `cache=True`: only the first run on a machine
 compiles (tens of seconds).
@@ -42,26 +56,97 @@ from . import common
 from .common import Model
 from .numpy_script import Result
 
-# Rows of the per-block work buffer (n_blocks, _NBUF, L).
-_UA, _UB, _UC = 0, 3, 6  # 3-row rings of the stage values u + c dt k
-_ACCU, _ACCH, _W = 9, 13, 17  # 4-row rings: k1 + 2 k2 + 2 k3, u + 2 ua + 2 ub, flying mask
-_K = 21  # one row: the current stage's k
-_NBUF = 22
+# Rows of the per-block flight work buffer (n_blocks, _NBUF, L).
+_V1, _V2, _V3 = 0, 3, 6  # 3-row rings of the stage values v1, v2, v3
+_W = 9  # 4-row ring of the step's flying mask (float 0/1)
+_K = 13  # one row: the current stage's nu Lap v - 1
+_NBUF = 14
+_SMAX = 6  # avalanche: the work row of the per-site steepest slopes
+
+_M1 = np.uint64(0x9E3779B97F4A7C15)
+_M2 = np.uint64(0xBF58476D1CE4E5B9)
+_M3 = np.uint64(0x94D049BB133111EB)
+_S27, _S30, _S31, _S32 = np.uint64(27), np.uint64(30), np.uint64(31), np.uint64(32)
+_S11 = np.uint64(11)
+_LO32 = np.uint64(0xFFFFFFFF)
+_TWO_M32 = 2.0 ** -32
+_TWO_M53 = 2.0 ** -53
 
 
 @njit(cache=True, inline="always")
-def _lap_row(out, up, mid, down, nu):
-    """out = nu Lap - 1 on one row from its three rows (periodic in j)."""
-    L = mid.size
-    out[0] = nu * (up[0] + down[0] + mid[L - 1] + mid[1] - 4.0 * mid[0]) - 1.0
-    for j in range(1, L - 1):  # branch-free interior: vectorizes
-        out[j] = nu * (up[j] + down[j] + mid[j - 1] + mid[j + 1] - 4.0 * mid[j]) - 1.0
-    out[L - 1] = nu * (up[L - 1] + down[L - 1] + mid[L - 2] + mid[0] - 4.0 * mid[L - 1]) - 1.0
+def _splitmix(state):
+    """splitmix64: (next state, 64 random bits)."""
+    state = state + _M1
+    z = state
+    z = (z ^ (z >> _S30)) * _M2
+    z = (z ^ (z >> _S27)) * _M3
+    return state, z ^ (z >> _S31)
+
+
+# ---- flight -------------------------------------------------------------------------------
+#
+# A site rests exactly when u = h = 0 (the model's rest state; a flying site
+# is above the plate or moving), so no flag array is stored. The row loops
+# below are kept to few arrays each (LLVM vectorises a loop only when it can
+# check at run time that its stores alias none of its loads, up to a few
+# pairs), and counts are integers (a float sum is not reordered, so it would
+# stay scalar).
+
+
+@njit(cache=True, inline="always")
+def _lap_row(k, a, b, c, nu):
+    """k = nu Lap v - 1 on one row from the v rows a, b, c (i-1, i, i+1)."""
+    L = b.size
+    k[0] = nu * (a[0] + c[0] + b[L - 1] + b[1] - 4.0 * b[0]) - 1.0
+    for j in range(1, L - 1):  # branch-free interior: vector code
+        k[j] = nu * (a[j] + c[j] + b[j - 1] + b[j + 1] - 4.0 * b[j]) - 1.0
+    k[L - 1] = nu * (a[L - 1] + c[L - 1] + b[L - 2] + b[0] - 4.0 * b[L - 1]) - 1.0
+
+
+@njit(cache=True, inline="always")
+def _stage1(v1, wr, k, ur, hr, q):
+    """Stage 1 of a row from k = nu Lap u - 1: the step's mask W (flying, or pulled
+    up: k > 0) and v1 = W (u + q k)."""
+    for j in range(ur.size):
+        w = 1.0 if (k[j] > 0.0) | (ur[j] != 0.0) | (hr[j] != 0.0) else 0.0
+        wr[j] = w
+        v1[j] = w * (ur[j] + q * k[j])
+
+
+@njit(cache=True, inline="always")
+def _stage(out, a, b, c, wr, ur, nu, q):
+    """out = W (u + q (nu Lap v - 1)) on one row from the v rows a, b, c."""
+    L = b.size
+    out[0] = wr[0] * (ur[0] + q * (nu * (a[0] + c[0] + b[L - 1] + b[1] - 4.0 * b[0]) - 1.0))
+    for j in range(1, L - 1):
+        out[j] = wr[j] * (ur[j] + q * (nu * (a[j] + c[j] + b[j - 1] + b[j + 1] - 4.0 * b[j])
+                                       - 1.0))
+    out[L - 1] = wr[L - 1] * (ur[L - 1] + q * (nu * (a[L - 1] + c[L - 1] + b[L - 2] + b[0]
+                                                     - 4.0 * b[L - 1]) - 1.0))
+
+
+@njit(cache=True, inline="always")
+def _update(uo, ho, a, b, c, wr, ur, hr, nu, dt):
+    """The step's end on one row from the v3 rows a, b, c: u1 = u + dt (nu Lap v3 - 1),
+    h1 = h + dt v3 where the mask is set (resting sites keep u = h = 0).
+    Returns (flying, landed)."""
+    L = ur.size
+    _stage(uo, a, b, c, wr, ur, nu, dt)
+    nland = 0
+    nfly = 0
+    for j in range(L):
+        h1 = wr[j] * (hr[j] + dt * b[j])
+        ho[j] = h1
+        nland += 1 if h1 < 0.0 else 0
+        nfly += 1 if wr[j] > 0.0 else 0
+    return nfly, nland
 
 
 @njit(cache=True, inline="always")
 def _land_fraction(h0, m0, h1, m1):
-    """Root in (0, 1] of the cubic Hermite interpolant (safeguarded Newton)."""
+    """Root in (0, 1] of the cubic Hermite interpolant through (0, h0, slope m0)
+    and (1, h1, slope m1), h0 >= 0 > h1: safeguarded Newton from the secant root
+    (tiheap's rule, kernels/flight.py)."""
     a2 = 3.0 * (h1 - h0) - 2.0 * m0 - m1
     a3 = 2.0 * (h0 - h1) + m0 + m1
     lo, hi = 0.0, 1.0
@@ -74,229 +159,361 @@ def _land_fraction(h0, m0, h1, m1):
             hi = t
         dp = (3.0 * a3 * t + 2.0 * a2) * t + m0
         tn = t - p / dp if dp != 0.0 else -1.0
-        t = tn if lo < tn < hi else 0.5 * (lo + hi)
+        t = tn if lo <= tn <= hi else 0.5 * (lo + hi)
     return min(max(t, 1e-12), 1.0)
 
 
+@njit(cache=True, inline="always")
+def _land_row(g, L, n, ur, hr, uo, ho, bsite, bmass, brmax, pos, dt, xi, n0sq, n1sq):
+    """Bounce (or settle) the sites of row g that landed in this step; their
+    masses are set aside in the block's bounce list from `pos`. Returns
+    (new pos, sites that settled)."""
+    settled = 0
+    for j in range(L):
+        h1 = ho[j]
+        if h1 < 0.0:  # only flying sites can have h1 < 0
+            u0, h0, u1 = ur[j], hr[j], uo[j]
+            th = _land_fraction(h0, dt * u0, h1, dt * u1)
+            speed = abs(u0 + th * (u1 - u0))
+            m = n[g, j]  # before this step's hops
+            vr = n0sq / (m * m + n1sq) * speed
+            rmax = xi * vr * vr
+            if rmax < 1.0:  # can no longer move mass: settle
+                uo[j], ho[j] = 0.0, 0.0
+                settled += 1
+            else:  # rebound, fly the rest of the step ballistically, hop
+                tau = (1.0 - th) * dt
+                ho[j] = vr * tau - 0.5 * tau * tau
+                uo[j] = vr - tau
+                bsite[pos] = g * L + j
+                bmass[pos] = m
+                brmax[pos] = rmax
+                pos += 1
+                n[g, j] = 0.0
+    return pos, settled
+
+
+@njit(cache=True, inline="always")
+def _wrap(t, L):
+    """Lattice row of pipeline row t, for -L <= t < 2L (no integer division)."""
+    return t + L if t < 0 else (t - L if t >= L else t)
+
+
+@njit(cache=True, inline="always")
+def _active(cnt, t, L):
+    """Row t can change in this step: it or a neighbour row has a flying site
+    (otherwise nothing pulls it up, its mask and stages are 0)."""
+    return cnt[_wrap(t - 1, L)] + cnt[_wrap(t, L)] + cnt[_wrap(t + 1, L)] > 0
+
+
 @njit(cache=True, parallel=True)
-def _flight_step(n, u, h, w, u_out, h_out, w_out, pend_m, pend_r, row_pend, work,
+def _flight_step(n, u, h, cnt, uo, ho, cnto, bsite, bmass, brmax, bcount, work,
                  nu, dt, xi, n0sq, n1sq):
-    """One RK4 step of every site (landings and bounces included); returns
-    the number of sites still flying. Bounced sites' masses go to pend_m."""
+    """One RK4 step of every site, landings and bounces included, from (u, h, cnt)
+    (cnt: flying sites per row) to (uo, ho, cnto). Bouncers' masses are set
+    aside in per-block lists (bcount[b] entries from b's first site). Returns
+    the number of sites flying at the end of the step."""
     L = n.shape[0]
     nblk = work.shape[0]
-    hdt = 0.5 * dt
-    dt6 = dt / 6.0
-    # per-block counts: Numba does not see a reduction this deep in the loop nest
-    nfly = np.zeros(nblk)
+    q1, q2, q3 = 0.25 * dt, dt / 3.0, 0.5 * dt
+    nfly = np.zeros(nblk, np.int64)  # per block: Numba sees no reduction this deep
     for blk in prange(nblk):
         r0 = blk * L // nblk
         r1 = (blk + 1) * L // nblk
         wk = work[blk]
         k = wk[_K]
+        pos = r0 * L
+        flying = 0
         for t in range(r0 - 3, r1 + 3):
-            # Stage 1 at row t: k1, lift-off, ua = u + dt/2 k1.
-            g = t % L
-            _lap_row(k, u[(t - 1) % L], u[g], u[(t + 1) % L], nu)
-            s3, s4 = t % 3, t % 4
-            ua, accu, acch, wr = wk[_UA + s3], wk[_ACCU + s4], wk[_ACCH + s4], wk[_W + s4]
-            ug, wg = u[g], w[g]
-            for j in range(L):
-                # a resting site (u = 0) lifts off where the coupling pulls it up
-                wj = 1.0 if k[j] > 0.0 else wg[j]
-                wr[j] = wj
-                accu[j] = k[j]
-                acch[j] = ug[j]
-                ua[j] = wj * (ug[j] + hdt * k[j])  # resting sites feed u = 0 to every stage
-            # Stage 2 at row t-1.
+            g = _wrap(t, L)
+            if _active(cnt, t, L):
+                _lap_row(k, u[_wrap(t - 1, L)], u[g], u[_wrap(t + 1, L)], nu)
+                _stage1(wk[_V1 + t % 3], wk[_W + t % 4], k, u[g], h[g], q1)
+            else:
+                wk[_V1 + t % 3, :] = 0.0
+                wk[_W + t % 4, :] = 0.0
             b = t - 1
             if b >= r0 - 2:
-                g = b % L
-                _lap_row(k, wk[_UA + (b - 1) % 3], wk[_UA + b % 3], wk[_UA + (b + 1) % 3], nu)
-                ua, ub = wk[_UA + b % 3], wk[_UB + b % 3]
-                accu, acch, wr, ug = wk[_ACCU + b % 4], wk[_ACCH + b % 4], wk[_W + b % 4], u[g]
-                for j in range(L):
-                    accu[j] += 2.0 * k[j]
-                    acch[j] += 2.0 * ua[j]
-                    ub[j] = wr[j] * (ug[j] + hdt * k[j])
-            # Stage 3 at row t-2.
+                g = _wrap(b, L)
+                if _active(cnt, b, L):
+                    _stage(wk[_V2 + b % 3], wk[_V1 + (b - 1) % 3], wk[_V1 + b % 3],
+                           wk[_V1 + (b + 1) % 3], wk[_W + b % 4], u[g], nu, q2)
+                else:
+                    wk[_V2 + b % 3, :] = 0.0
             c = t - 2
             if c >= r0 - 1:
-                g = c % L
-                _lap_row(k, wk[_UB + (c - 1) % 3], wk[_UB + c % 3], wk[_UB + (c + 1) % 3], nu)
-                ub, uc = wk[_UB + c % 3], wk[_UC + c % 3]
-                accu, acch, wr, ug = wk[_ACCU + c % 4], wk[_ACCH + c % 4], wk[_W + c % 4], u[g]
-                for j in range(L):
-                    accu[j] += 2.0 * k[j]
-                    acch[j] += 2.0 * ub[j]
-                    uc[j] = wr[j] * (ug[j] + dt * k[j])
-            # Stage 4 and the update at row t-3 (an own row of the block).
+                g = _wrap(c, L)
+                if _active(cnt, c, L):
+                    _stage(wk[_V3 + c % 3], wk[_V2 + (c - 1) % 3], wk[_V2 + c % 3],
+                           wk[_V2 + (c + 1) % 3], wk[_W + c % 4], u[g], nu, q3)
+                else:
+                    wk[_V3 + c % 3, :] = 0.0
             d = t - 3
-            if d >= r0:
-                g = d % L
-                _lap_row(k, wk[_UC + (d - 1) % 3], wk[_UC + d % 3], wk[_UC + (d + 1) % 3], nu)
-                uc = wk[_UC + d % 3]
-                accu, acch, wr = wk[_ACCU + d % 4], wk[_ACCH + d % 4], wk[_W + d % 4]
-                for j in range(L):
-                    wj = wr[j]
-                    u0 = u[g, j]
-                    h0 = h[g, j]
-                    u1 = wj * (u0 + dt6 * (accu[j] + k[j]))
-                    h1 = wj * (h0 + dt6 * (acch[j] + uc[j]))
-                    if h1 < 0.0:  # landed in this step (only flying sites can)
-                        th = _land_fraction(h0, dt * u0, h1, dt * u1)
-                        speed = abs(u0 + th * (u1 - u0))
-                        m = n[g, j]  # before this step's hops
-                        ur = n0sq / (m * m + n1sq) * speed
-                        rmax = xi * ur * ur
-                        if rmax < 1.0:  # can no longer move mass: settle
-                            wj, u1, h1 = 0.0, 0.0, 0.0
-                        else:  # rebound, fly the rest of the step, set the mass aside
-                            tau = (1.0 - th) * dt
-                            h1 = ur * tau - 0.5 * tau * tau
-                            u1 = ur - tau
-                            pend_m[g, j] = m
-                            pend_r[g, j] = rmax
-                            n[g, j] = 0.0
-                            row_pend[g] = 1
-                    u_out[g, j] = u1
-                    h_out[g, j] = h1
-                    w_out[g, j] = wj
-                    nfly[blk] += wj
-    return int(nfly.sum())
+            if d >= r0:  # an own row of the block
+                g = _wrap(d, L)
+                if _active(cnt, d, L):
+                    nf, nland = _update(uo[g], ho[g], wk[_V3 + (d - 1) % 3], wk[_V3 + d % 3],
+                                        wk[_V3 + (d + 1) % 3], wk[_W + d % 4], u[g], h[g], nu,
+                                        dt)
+                    if nland > 0:
+                        pos, settled = _land_row(g, L, n, u[g], h[g], uo[g], ho[g],
+                                                 bsite, bmass, brmax, pos, dt, xi, n0sq, n1sq)
+                        nf -= settled
+                    cnto[g] = nf
+                    flying += nf
+                else:  # at rest: u = h = 0
+                    if cnto[g] != 0:
+                        uo[g, :] = 0.0
+                        ho[g, :] = 0.0
+                    cnto[g] = 0
+        bcount[blk] = pos - r0 * L
+        nfly[blk] = flying
+    return nfly.sum()
+
+
+@njit(cache=True, parallel=True)
+def _launch(n, gamma, u, h, cnt, bsite, bmass, brmax, bcount, xi, n0sq, n1sq):
+    """First bounce at speed gamma everywhere (bounce lists as in _flight_step)."""
+    L = n.shape[0]
+    nblk = bcount.size
+    for blk in prange(nblk):
+        r0 = blk * L // nblk
+        r1 = (blk + 1) * L // nblk
+        pos = r0 * L
+        for i in range(r0, r1):
+            c = 0
+            for j in range(L):
+                m = n[i, j]
+                vr = n0sq / (m * m + n1sq) * gamma
+                rmax = xi * vr * vr
+                h[i, j] = 0.0
+                if rmax >= 1.0:
+                    u[i, j] = vr
+                    c += 1
+                    bsite[pos] = i * L + j
+                    bmass[pos] = m
+                    brmax[pos] = rmax
+                    pos += 1
+                    n[i, j] = 0.0
+                else:
+                    u[i, j] = 0.0
+            cnt[i] = c
+        bcount[blk] = pos - r0 * L
 
 
 @njit(cache=True)
-def _scatter(n, pend_m, pend_r, row_pend):
-    """Hop the set-aside masses (serial: one random stream); returns packets."""
+def _scatter(n, bsite, bmass, brmax, bcount, rng):
+    """Hop the set-aside masses, serially in the blocks' (row-major) order with
+    the splitmix64 stream in rng[0]. Each site sends floor(m) + 1 packets, one
+    grain each but the last (the leftover; not drawn when it is empty), to
+    site + (trunc(R cos phi), trunc(R sin phi)), R uniform in [0, Rmax], phi
+    uniform. Returns the number of packets."""
     L = n.shape[0]
+    nblk = bcount.size
+    state = rng[0]
     packets = 0
-    for i in range(L):
-        if row_pend[i] == 0:
-            continue
-        row_pend[i] = 0
-        for j in range(L):
-            rmax = pend_r[i, j]
-            if rmax <= 0.0:
-                continue
-            pend_r[i, j] = 0.0
-            m = pend_m[i, j]
+    for blk in range(nblk):
+        off = (blk * L // nblk) * L
+        for q in range(off, off + bcount[blk]):
+            s = bsite[q]
+            i = s // L
+            j = s - i * L
+            m = bmass[q]
+            rmax = brmax[q]
             whole = math.floor(m)
             npk = int(whole) + 1
             for p in range(npk):
-                dm = 1.0 if p < npk - 1 else m - whole  # the last packet: the leftover
-                r = np.random.random() * rmax
-                phi = 2.0 * np.pi * np.random.random()
-                di = int(r * math.cos(phi))  # int() truncates toward zero
-                dj = int(r * math.sin(phi))
+                dm = 1.0 if p < npk - 1 else m - whole
+                if dm == 0.0:
+                    continue
+                state, z = _splitmix(state)
+                r = (z >> _S11) * _TWO_M53 * rmax
+                while True:  # a uniform direction: a point of the unit disk
+                    state, z = _splitmix(state)
+                    x = (z >> _S32) * (2.0 * _TWO_M32) - 1.0
+                    y = (z & _LO32) * (2.0 * _TWO_M32) - 1.0
+                    r2 = x * x + y * y
+                    if 0.0 < r2 <= 1.0:
+                        break
+                sc = r / math.sqrt(r2)
+                di = int(x * sc)  # int() truncates toward zero
+                dj = int(y * sc)
                 n[(i + di) % L, (j + dj) % L] += dm  # Python's % wraps negatives
-            packets += npk
+                packets += 1
+        bcount[blk] = 0
+    rng[0] = state
     return packets
 
 
-@njit(cache=True, parallel=True)
-def _launch(n, u, h, w, pend_m, pend_r, row_pend, gamma, xi, n0sq, n1sq):
-    """First bounce at speed gamma everywhere."""
-    L = n.shape[0]
-    for i in prange(L):
-        for j in range(L):
-            m = n[i, j]
-            ur = n0sq / (m * m + n1sq) * gamma
-            rmax = xi * ur * ur
-            h[i, j] = 0.0
-            if rmax >= 1.0:
-                u[i, j] = ur
-                w[i, j] = 1.0
-                pend_m[i, j] = m
-                pend_r[i, j] = rmax
-                n[i, j] = 0.0
-                row_pend[i] = 1
-            else:
-                u[i, j] = 0.0
-                w[i, j] = 0.0
+# ---- avalanche ----------------------------------------------------------------------------
 
 
 @njit(cache=True, inline="always")
-def _coef(s2, beta, sc, lim_edt):
-    """Fraction of the density difference a face moves, per unit of the
-    sweep's multiplier: beta s^2 - 1 ("adaptive": times eta dtau in pass 2),
-    or tiheap's min(eta dtau (beta s^2 - 1), 0.25 (1 - sc / s)) when
-    lim_edt = eta dtau > 0 ("limited")."""
+def _max(a, b):
+    return a if a > b else b  # a select (the builtin max branches on NaN: scalar code)
+
+
+@njit(cache=True, inline="always")
+def _flux(s2, g, beta, sc, sc2, lim_edt, limited):
+    """Flux across a face with difference g and squared slope s2, per unit of the
+    sweep's multiplier: (beta s^2 - 1) g ("adaptive": times eta dtau in the
+    update), or with tiheap's min(eta dtau (beta s^2 - 1), 0.25 (1 - sc / s))
+    where lim_edt = eta dtau ("limited"); 0 unless s > tan(theta_c). Both
+    values are computed and one selected: no branch in the row loop."""
     c = beta * s2 - 1.0
-    if lim_edt > 0.0:
-        c = min(lim_edt * c, 0.25 * (1.0 - sc / math.sqrt(s2)))
-    return c
+    if limited:  # a compile-time constant in each of _faces_row's loops
+        lim = 0.25 * (1.0 - sc / math.sqrt(s2))  # inf or NaN where s2 = 0: not selected
+        c = lim_edt * c if lim_edt * c < lim else lim
+    return c * g if s2 > sc2 else 0.0
 
 
 @njit(cache=True, inline="always")
-def _faces_at(a, b, c, fxr, fyr, j, jm, jp, beta, sc, lim_edt):
-    """The x-face (i,j)|(i+1,j) and y-face (i,j)|(i,j+1) of cell j of row b
-    (a, c: rows i-1, i+1): f = coef * grad n where s > tan(theta_c), else 0
-    (squared slopes compared: no sqrt in the test). The transverse gradient
-    is the average over the face's two cells. Returns the larger s^2."""
+def _xface_at(j, jm, jp, b, c, fxr, beta, sc, sc2, lim_edt, limited):
+    gx = c[j] - b[j]
+    gt = 0.25 * ((b[jp] - b[jm]) + (c[jp] - c[jm]))
+    fxr[j] = _flux(gx * gx + gt * gt, gx, beta, sc, sc2, lim_edt, limited)
+
+
+@njit(cache=True, inline="always")
+def _yface_at(j, jm, jp, b, c, a, fyr, beta, sc, sc2, lim_edt, limited):
+    gy = b[jp] - b[j]
+    gt = 0.25 * ((c[j] - a[j]) + (c[jp] - a[jp]))
+    fyr[j] = _flux(gy * gy + gt * gt, gy, beta, sc, sc2, lim_edt, limited)
+
+
+@njit(cache=True, inline="always")
+def _faces_loops(b, c, a, fxr, fyr, beta, sc, sc2, lim_edt, limited):
+    # one store per loop, so that LLVM's alias checks stay few and it vectorises
+    L = b.size
+    _xface_at(0, L - 1, 1, b, c, fxr, beta, sc, sc2, lim_edt, limited)
+    for j in range(1, L - 1):  # no periodic branches in the interior
+        _xface_at(j, j - 1, j + 1, b, c, fxr, beta, sc, sc2, lim_edt, limited)
+    _xface_at(L - 1, L - 2, 0, b, c, fxr, beta, sc, sc2, lim_edt, limited)
+    for j in range(L - 1):
+        _yface_at(j, j - 1, j + 1, b, c, a, fyr, beta, sc, sc2, lim_edt, limited)
+    _yface_at(L - 1, L - 2, 0, b, c, a, fyr, beta, sc, sc2, lim_edt, limited)
+
+
+@njit(cache=True, inline="always")
+def _faces_row(b, c, a, fxr, fyr, beta, sc, lim_edt):
+    """Face fluxes (up to the sweep's multiplier) of row i from rows a, b, c
+    (i-1, i, i+1): fxr[j] on the x-face (i,j)|(i+1,j), fyr[j] on the y-face
+    (i,j)|(i,j+1); lim_edt > 0: the "limited" scheme. The transverse gradient
+    averages the face's two cells; steepness is decided on squared slopes."""
     sc2 = sc * sc
+    if lim_edt > 0.0:
+        _faces_loops(b, c, a, fxr, fyr, beta, sc, sc2, lim_edt, True)
+    else:
+        _faces_loops(b, c, a, fxr, fyr, beta, sc, sc2, lim_edt, False)
+
+
+@njit(cache=True, inline="always")
+def _steepest_at(j, jm, jp, b, c, a):
     gx = c[j] - b[j]
     gt = 0.25 * ((b[jp] - b[jm]) + (c[jp] - c[jm]))
     sx = gx * gx + gt * gt
-    fxr[j] = _coef(sx, beta, sc, lim_edt) * gx if sx > sc2 else 0.0
     gy = b[jp] - b[j]
     gt = 0.25 * ((c[j] - a[j]) + (c[jp] - a[jp]))
     sy = gy * gy + gt * gt
-    fyr[j] = _coef(sy, beta, sc, lim_edt) * gy if sy > sc2 else 0.0
-    return max(sx, sy)
+    return _max(sx, sy)
+
+
+@njit(cache=True, inline="always")
+def _steepest_row(smax, b, c, a):
+    """smax[j] = max(smax[j], the larger squared slope of the two faces of site j
+    of row i) from rows a, b, c (i-1, i, i+1), as `_faces_row` measures them.
+    (Per site, not a reduction: that stays vector code.)"""
+    L = b.size
+    smax[0] = _max(smax[0], _steepest_at(0, L - 1, 1, b, c, a))
+    for j in range(1, L - 1):
+        smax[j] = _max(smax[j], _steepest_at(j, j - 1, j + 1, b, c, a))
+    smax[L - 1] = _max(smax[L - 1], _steepest_at(L - 1, L - 2, 0, b, c, a))
 
 
 @njit(cache=True, parallel=True)
-def _faces_pass(n, fx, fy, beta, sc, lim_edt):
-    """Pass 1 of a sweep: the face fluxes fx, fy (up to the sweep's
-    multiplier) of every face; returns the largest squared face slope."""
+def _steepest(n, work):
+    """The largest squared face slope of n (work: per block, row 6 is scratch)."""
     L = n.shape[0]
-    s2max = 0.0
-    for i in prange(L):
-        a, b, c = n[(i - 1) % L], n[i], n[(i + 1) % L]
-        fxr, fyr = fx[i], fy[i]
-        rowmax = _faces_at(a, b, c, fxr, fyr, 0, L - 1, 1, beta, sc, lim_edt)
-        for j in range(1, L - 1):  # no periodic branches in the interior
-            rowmax = max(rowmax, _faces_at(a, b, c, fxr, fyr, j, j - 1, j + 1, beta, sc,
-                                           lim_edt))
-        rowmax = max(rowmax, _faces_at(a, b, c, fxr, fyr, L - 1, L - 2, 0, beta, sc, lim_edt))
-        s2max = max(s2max, rowmax)
-    return s2max
+    nblk = work.shape[0]
+    part = np.zeros(nblk)
+    for blk in prange(nblk):
+        smax = work[blk, _SMAX]
+        smax[:] = 0.0
+        for i in range(blk * L // nblk, (blk + 1) * L // nblk):
+            _steepest_row(smax, n[i], n[_wrap(i + 1, L)], n[_wrap(i - 1, L)])
+        part[blk] = smax.max()
+    return part.max()
 
 
 @njit(cache=True, parallel=True)
-def _update_pass(n, n_out, fx, fy, edt):
-    """Pass 2 of a sweep: each face's flux enters one cell and leaves the other."""
+def _sweep(n, out, work, edt, beta, sc, lim_edt):
+    """One avalanche sweep n -> out, fused with the steepest face of out (returned).
+
+    A block owning rows r0..r1-1 computes, going down the rows, the faces of row
+    t (from n rows t-1..t+1), the new row t (from the x-faces of rows t-1, t
+    and the y-faces of row t), and the steepest face of row t-1 of the new field
+    (new rows t-2..t); it computes the new rows r0-1 and r1 too (halo), so it
+    needs no other block's output."""
     L = n.shape[0]
-    for i in prange(L):
-        nr, out, fxr, fxm, fyr = n[i], n_out[i], fx[i], fx[(i - 1) % L], fy[i]
-        out[0] = nr[0] + edt * ((fxr[0] - fxm[0]) + (fyr[0] - fyr[L - 1]))
-        for j in range(1, L):
-            out[j] = nr[j] + edt * ((fxr[j] - fxm[j]) + (fyr[j] - fyr[j - 1]))
+    nblk = work.shape[0]
+    part = np.zeros(nblk)
+    for blk in prange(nblk):
+        r0 = blk * L // nblk
+        r1 = (blk + 1) * L // nblk
+        wk = work[blk]  # rows 0-1: x-faces (ring), 2: y-faces, 3-5: new rows (ring)
+        smax = wk[_SMAX]
+        smax[:] = 0.0
+        for t in range(r0 - 2, r1 + 1):
+            g = _wrap(t, L)
+            _faces_row(n[g], n[_wrap(t + 1, L)], n[_wrap(t - 1, L)], wk[t % 2], wk[2], beta, sc,
+                       lim_edt)
+            if t >= r0 - 1:
+                nr, fxr, fxm, fyr = n[g], wk[t % 2], wk[(t - 1) % 2], wk[2]
+                o = wk[3 + t % 3]
+                o[0] = nr[0] + edt * ((fxr[0] - fxm[0]) + (fyr[0] - fyr[L - 1]))
+                for j in range(1, L):
+                    o[j] = nr[j] + edt * ((fxr[j] - fxm[j]) + (fyr[j] - fyr[j - 1]))
+                if r0 <= t < r1:
+                    out[g, :] = o
+                if t - 1 >= r0:
+                    _steepest_row(smax, wk[3 + (t - 1) % 3], o, wk[3 + (t - 2) % 3])
+        part[blk] = smax.max()
+    return part.max()
 
 
 @njit(cache=True)
-def _avalanche(n, buf, fx, fy, beta, sc, stop2, edt_max, limited, max_sweeps):
+def _avalanche(n, buf, work, beta, sc, stop2, edt_max, limited, max_sweeps):
     """Relax n in place; returns the sweep count (-1: max_sweeps exceeded)."""
     a, b = n, buf
     lim_edt = edt_max if limited else 0.0
+    s2max = _steepest(a, work)
     sweeps = 0
-    while True:
-        s2max = _faces_pass(a, fx, fy, beta, sc, lim_edt)
-        if s2max <= stop2:
-            break
+    while s2max > stop2:
         if sweeps >= max_sweeps:
             sweeps = -1
             break
         # common.avalanche_dtau: eta dtau from the steepest face, capped
-        # ("limited": pass 1 has applied the fixed eta dtau already)
+        # ("limited": the faces apply the fixed eta dtau themselves)
         edt = 1.0 if limited else min(edt_max, 1.0 / (4.0 * (3.0 * beta * s2max - 1.0)))
-        _update_pass(a, b, fx, fy, edt)
+        s2max = _sweep(a, b, work, edt, beta, sc, lim_edt)
         a, b = b, a
         sweeps += 1
-    if sweeps % 2 == 1:  # the result sits in buf
+    if sweeps > 0 and sweeps % 2 == 1:  # the result sits in buf
         n[:, :] = a
     return sweeps
+
+
+# ---- the run ------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _volume(n):
+    s1 = 0.0
+    s2 = 0.0
+    for x in n.flat:
+        s1 += x
+        s2 += x * x
+    return (s2 / s1) ** 3, s1
 
 
 @njit(cache=True)
@@ -307,39 +524,43 @@ def _run(L, gamma, shakes, seed, nbar, delta, prm, nblk):
     max_sweeps, max_steps, limited = int(prm[9]), int(prm[10]), prm[11] > 0.0
     np.random.seed(seed)
     n = nbar * (1.0 + delta * (2.0 * np.random.random((L, L)) - 1.0))
-    u, h, w = np.zeros((L, L)), np.zeros((L, L)), np.zeros((L, L))
-    u2, h2, w2 = np.zeros((L, L)), np.zeros((L, L)), np.zeros((L, L))
-    pend_m, pend_r = np.zeros((L, L)), np.zeros((L, L))
-    row_pend = np.zeros(L, np.int64)
+    rng = np.zeros(1, np.uint64)
+    rng[0] = np.uint64(seed) * _M2 + _M1  # the hop stream
+    u, h, u2, h2 = np.zeros((L, L)), np.zeros((L, L)), np.zeros((L, L)), np.zeros((L, L))
+    cnt, cnt2 = np.zeros(L, np.int64), np.zeros(L, np.int64)
+    bsite = np.zeros(L * L, np.int64)
+    bmass, brmax = np.zeros(L * L), np.zeros(L * L)
+    bcount = np.zeros(nblk, np.int64)
     work = np.zeros((nblk, _NBUF, L))
-    buf, fx, fy = np.zeros((L, L)), np.zeros((L, L)), np.zeros((L, L))
+    buf = np.zeros((L, L))
     V, mass, n_min = np.empty(shakes + 1), np.empty(shakes + 1), np.empty(shakes + 1)
     steps, sweeps = np.zeros(shakes, np.int64), np.zeros(shakes, np.int64)
-    M = n.sum()
-    V[0], mass[0], n_min[0] = ((n * n).sum() / M) ** 3, M, n.min()
+    V[0], mass[0] = _volume(n)
+    n_min[0] = n.min()
     for k in range(1, shakes + 1):
-        _launch(n, u, h, w, pend_m, pend_r, row_pend, gamma, xi, n0sq, n1sq)
-        _scatter(n, pend_m, pend_r, row_pend)
-        nfly = int(w.sum())
+        _launch(n, gamma, u, h, cnt, bsite, bmass, brmax, bcount, xi, n0sq, n1sq)
+        _scatter(n, bsite, bmass, brmax, bcount, rng)
+        cnt2[:] = L  # the other buffer's rows are not known to be zero
+        nfly = cnt.sum()
         step = 0
         while nfly > 0:
             if step >= max_steps:
                 steps[k - 1] = -1
                 return n, V[:k], mass[:k], n_min[:k], steps[:k], sweeps[:k]
-            nfly = _flight_step(n, u, h, w, u2, h2, w2, pend_m, pend_r, row_pend, work,
-                                nu, dt, xi, n0sq, n1sq)
+            nfly = _flight_step(n, u, h, cnt, u2, h2, cnt2, bsite, bmass, brmax, bcount,
+                                work, nu, dt, xi, n0sq, n1sq)
             u, u2 = u2, u
             h, h2 = h2, h
-            w, w2 = w2, w
-            _scatter(n, pend_m, pend_r, row_pend)
+            cnt, cnt2 = cnt2, cnt
+            _scatter(n, bsite, bmass, brmax, bcount, rng)
             step += 1
         steps[k - 1] = step
-        sweeps[k - 1] = _avalanche(n, buf, fx, fy, beta, sc, stop2, edt_max, limited,
-                                     max_sweeps)
+        sweeps[k - 1] = _avalanche(n, buf, work, beta, sc, stop2, edt_max, limited,
+                                   max_sweeps)
         if sweeps[k - 1] < 0:
             return n, V[:k], mass[:k], n_min[:k], steps[:k], sweeps[:k]
-        M = n.sum()
-        V[k], mass[k], n_min[k] = ((n * n).sum() / M) ** 3, M, n.min()
+        V[k], mass[k] = _volume(n)
+        n_min[k] = n.min()
     return n, V, mass, n_min, steps, sweeps
 
 
@@ -348,6 +569,11 @@ def _prm(m: Model) -> np.ndarray:
                      m.eta * m.avalanche_dt, m.max_sweeps,
                      math.ceil(m.max_flight_time / m.dt), m.avalanche == "limited"],
                     dtype=np.float64)
+
+
+def blocks(L: int, threads: int) -> int:
+    """Row blocks of a parallel pass: one per thread, each at least 8 rows."""
+    return max(1, min(threads, L // 8))
 
 
 class _Threads:
@@ -373,9 +599,8 @@ def simulate(L: int, gamma: float, shakes: int, seed: int = 0, nbar: float = 1.0
     common.check_args(L, gamma, shakes, nbar, delta)
     m = Model.of(model_params)
     with _Threads(threads) as nthreads:
-        nblk = max(1, min(nthreads, L // 4))  # one row block per thread
         n, V, mass, n_min, steps, sweeps = _run(L, float(gamma), shakes, seed, float(nbar),
-                                                float(delta), _prm(m), nblk)
+                                                float(delta), _prm(m), blocks(L, nthreads))
     if len(V) < shakes + 1:
         what = "flight" if steps[-1] < 0 else "avalanche"
         raise RuntimeError(f"shake {len(V)}: {what} exceeded its guard "
@@ -395,9 +620,9 @@ def avalanche(n: np.ndarray, m: Model | None = None, threads: int | None = None,
     m = m or Model.of(model_params)
     if n.dtype != np.float64 or not n.flags.c_contiguous:
         raise TypeError("n must be a C-contiguous float64 array")
-    bufs = [np.empty_like(n) for _ in range(3)]
-    with _Threads(threads):
-        sweeps = _avalanche(n, *bufs, m.beta, m.sc, m.stop2,
+    with _Threads(threads) as nthreads:
+        work = np.zeros((blocks(n.shape[0], nthreads), 7, n.shape[1]))
+        sweeps = _avalanche(n, np.empty_like(n), work, m.beta, m.sc, m.stop2,
                             m.eta * m.avalanche_dt, m.avalanche == "limited", m.max_sweeps)
     if sweeps < 0:
         raise RuntimeError(f"avalanche did not converge in {m.max_sweeps} sweeps")
@@ -405,6 +630,8 @@ def avalanche(n: np.ndarray, m: Model | None = None, threads: int | None = None,
 
 
 def seconds_per_shake(L: int, gamma: float, first: int, last: int, seed: int = 0,
-                      threads: int | None = None, **model_params: Any) -> float:
+                      threads: int | None = None, repeats: int = 1,
+                      **model_params: Any) -> float:
     """Seconds per shake over shakes first+1..last (see `common.seconds_per_shake`)."""
-    return common.seconds_per_shake(run, L, gamma, first, last, seed, threads, **model_params)
+    return common.seconds_per_shake(run, L, gamma, first, last, seed, threads, repeats,
+                                    **model_params)

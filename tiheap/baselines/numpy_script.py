@@ -107,7 +107,9 @@ def land_fraction(h0: np.ndarray, m0: np.ndarray, h1: np.ndarray,
             hi = np.where(above, hi, t)
             dp = (3.0 * a3 * t + 2.0 * a2) * t + m0
             tn = t - p / dp
-            t = np.where((tn > lo) & (tn < hi), tn, 0.5 * (lo + hi))
+            # inclusive bounds (tiheap's rule): a Newton step that has converged
+            # onto the bracket's end must not be replaced by a bisection
+            t = np.where((tn >= lo) & (tn <= hi), tn, 0.5 * (lo + hi))
     return np.clip(t, 1e-12, 1.0)
 
 
@@ -243,6 +245,8 @@ def run(L: int, gamma: float, shakes: int, seed: int = 0, nbar: float = 1.0,
 
 
 def seconds_per_shake(L: int, gamma: float, first: int, last: int, seed: int = 0,
-                      threads: int | None = None, **model_params: Any) -> float:
+                      threads: int | None = None, repeats: int = 1,
+                      **model_params: Any) -> float:
     """Seconds per shake over shakes first+1..last (see `common.seconds_per_shake`)."""
-    return common.seconds_per_shake(run, L, gamma, first, last, seed, threads, **model_params)
+    return common.seconds_per_shake(run, L, gamma, first, last, seed, threads, repeats,
+                                    **model_params)
