@@ -264,7 +264,11 @@ def _ratio(a: float | None, b: float | None) -> float | None:
 
 
 def _fmt(x: float | None, spec: str, suffix: str = "") -> str:
-    return "-" if x is None else f"{x:{spec}}{suffix}"
+    """x formatted with `spec` (e.g. ">8.3f") and `suffix`; "-" in the same width for None."""
+    if x is not None:
+        return f"{x:{spec}}{suffix}"
+    width = "".join(c for c in spec.split(".")[0] if c.isdigit())
+    return f"{'-':>{int(width) + len(suffix)}}" if width else "-"
 
 
 def baseline_ratios(Ls: list[int], threads: int | None, out=sys.stdout) -> dict:
@@ -373,10 +377,14 @@ def thread_scaling(threads: list[int], Ls: list[int], shakes: int, repeats: int,
                 cmd += ["--baselines", *map(str, baselines)]
             print(f"--- {t} thread{'s' if t != 1 else ''} (its own process) ---", file=out,
                   flush=True)
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-            print(proc.stdout, end="", file=out, flush=True)
+            lines = []
+            with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  text=True) as proc:
+                for line in proc.stdout:  # as it comes: a bench takes minutes
+                    lines.append(line)
+                    print(line, end="", file=out, flush=True)
             if proc.returncode != 0:
-                raise RuntimeError(f"bench with --threads {t} failed:\n{proc.stderr}")
+                raise RuntimeError(f"bench with --threads {t} failed:\n{''.join(lines[-20:])}")
             per[t] = json.loads(js.read_text())
     base = threads[0]
     rows = []

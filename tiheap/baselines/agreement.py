@@ -1,26 +1,39 @@
 """Statistical agreement of the baselines with tiheap.
 
-The baselines draw other random numbers and integrate in float64 with
-another dt and avalanche step, so single runs diverge after a shake or two;
-what must agree is the ensemble: the mean of ln V(k) over independent
+The baselines draw other random numbers and integrate in float64 (with an
+adaptive avalanche step by default), so single runs diverge after a shake or
+two; what must agree is the ensemble: the mean of ln V(k) over independent
 initial layers, within its standard error. Two ensembles (tiheap's and a
 baseline's seeds are independent runs) agree at k when
 z = (mean_b - mean_t) / sqrt(se_b^2 + se_t^2) is of order one.
 
-Measured (L = 32, gamma = 10, 64 seeds each, Numba baseline; mean ln V):
+Measured after issue #18's rewrite of the Numba script, every implementation
+at dt = 0.04 (L = 32, gamma = 10; tiheap seeds 0-63, Numba 64 seeds each,
+NumPy 16; mean ln V, z against tiheap):
 
-    k   tiheap           adaptive (z)          limited (z)
-    1   0.3827 +- 0.0031  0.3985 +- 0.0026 (3.9)  0.3849 +- 0.0028 (0.5)
-    2   0.4186 +- 0.0037  0.4325 +- 0.0042 (2.5)  0.4143 +- 0.0041 (-0.8)
-    5   0.6211 +- 0.0126  0.5968 +- 0.0142 (-1.3) 0.6146 +- 0.0165 (-0.3)
-   10   1.5019 +- 0.0389  1.3845 +- 0.0427 (-2.0) 1.4184 +- 0.0435 (-1.4)
-   20   2.6229 +- 0.0389  2.6386 +- 0.0337 (0.3)  2.5810 +- 0.0365 (-0.8)
+    k   tiheap            Numba adaptive (z)      Numba limited (z)       NumPy (z)
+    1   0.3826 +- 0.0031  0.3973 +- 0.0025 (3.7)  0.3823 +- 0.0031 (-0.1) 0.4077 +- 0.0092 (2.6)
+    2   0.4186 +- 0.0038  0.4294 +- 0.0034 (2.1)  0.4094 +- 0.0035 (-1.8) 0.4381 +- 0.0088 (2.0)
+    5   0.6140 +- 0.0130  0.5709 +- 0.0125 (-2.4) 0.5569 +- 0.0112 (-3.3) 0.5636 +- 0.0323 (-1.5)
+   10   1.5173 +- 0.0349  1.3282 +- 0.0394 (-3.6) 1.2846 +- 0.0420 (-4.3) 1.3023 +- 0.0887 (-2.3)
+   20   2.6723 +- 0.0334  2.5916 +- 0.0341 (-1.7) 2.5570 +- 0.0423 (-2.1) 2.6296 +- 0.0620 (-0.6)
 
-The default ("adaptive") avalanche follows the continuum flow and relaxes
-to slightly larger heaplets in the first shakes than tiheap's limited
-sweep; with avalanche="limited" (tiheap's discretisation) the baselines
-agree with tiheap at every k. The NumPy baseline gives the same numbers
-within the statistics (16 seeds).
+The two baselines agree with each other (NumPy against Numba: |z| <= 1.1 at
+every k). The first shakes show the known avalanche difference (the default
+"adaptive" sweep relaxes to slightly larger heaplets than tiheap's limited
+one; with avalanche="limited" k = 1, 2 agree). In the growth stage (k = 5-15)
+both baselines sit below tiheap: the onset comes later in them. That is not
+new with the rewrite: with 256 seeds each at dt = 0.04, the previous Numba
+script (Mersenne Twister hops and cos/sin directions, the classical RK4
+tableau, two-pass sweeps) and the new one agree at every k (k = 10:
+1.3418 +- 0.0186 and 1.3430 +- 0.0191; k = 5: 0.5875 / 0.5816 +- 0.006;
+k = 20: 2.6262 / 2.6266 +- 0.016). The previous script gave 1.385 +- 0.044
+at k = 10 on seeds 1000-1063 at dt = 0.04 and at 0.01 alike, and tiheap gives
+the same at both steps (seeds 100-163: 1.458 / 1.454 +- 0.04 at k = 10; seeds
+0-63: 1.517). So the gap (about 0.1-0.15 in ln V(10) at L = 32, 2-4 standard
+errors with 64 seeds) is between tiheap and both baselines, whatever their
+step; where it comes from (float32 flights, the mass quanta, tiheap's hop
+stream) is open.
 """
 
 from __future__ import annotations
