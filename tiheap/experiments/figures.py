@@ -62,27 +62,37 @@ def fig1_morphology(out: Path, m: dict) -> Path:
 
 
 def fig2_depinning(out: Path, d: dict) -> Path:
+    """gamma_0(nbar) by both criteria (mass moving; heaplets within K) and mean field."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(5.8, 4.4))
-    rows = [r for r in d["rows"] if r["gamma0"] is not None]
-    nb = np.array([r["nbar"] for r in rows])
-    for r in rows:
-        per = [p["gamma0"] for p in r["per_seed"] if p["found"]]
-        ax.plot([r["nbar"]] * len(per), per, ".", color="0.6", ms=3)
-    ax.errorbar(nb, [r["gamma0"] for r in rows], yerr=[r["gamma0_se"] or 0 for r in rows],
-                fmt="o", capsize=3, label=f"measured (L = {d['L']}, K = {d['shakes']}, mean "
-                f"of {d['seeds']} seeds; dots: seeds)")
+    fig, ax = plt.subplots(figsize=(6.2, 4.6))
+    xi = d.get("xi", 5.959)
+    parts = [("heaps", d, "o", "C0")] + ([("mobile", d["mobile"], "s", "C3")]
+                                         if d.get("mobile") else [])
+    title = "Depinning threshold, slopes:"
+    for name, r0, marker, color in parts:
+        rows = [r for r in r0["rows"] if r["gamma0"] is not None]
+        nb = np.array([r["nbar"] for r in rows])
+        for r in rows:
+            per = [p["gamma0"] for p in r["per_seed"] if p["found"]]
+            ax.plot([r["nbar"]] * len(per), per, ".", color=color, alpha=0.4, ms=3)
+        what = ("heaplets within K (V(K)/V(0) >= 1.1)" if name == "heaps"
+                else "mass keeps moving (hops over the last shakes)")
+        ax.errorbar(nb, [r["gamma0"] for r in rows], yerr=[r["gamma0_se"] or 0 for r in rows],
+                    fmt=marker, color=color, capsize=3, mfc="none",
+                    label=f"{what}; L = {r0['L']}, K = {r0['shakes']}, {r0['seeds']} seeds")
+        sf = r0.get("slope_fit")
+        if sf:
+            title += f" {name} {sf['slope']:.2f} +- {sf['slope_err'] or 0:.2f};"
     x = np.geomspace(min(r["nbar"] for r in d["rows"]), max(r["nbar"] for r in d["rows"]), 100)
-    ax.plot(x, mean_field_gamma0(x), "-", label="mean field, uniform layer")
-    ax.plot(x, mean_field_gamma0(0.9 * x), ":", label="mean field at the thinnest site, "
-            "nbar (1 - delta)")
-    sf = d.get("slope_fit")
-    title = "Depinning threshold"
-    if sf:
-        title += f": slope {sf['slope']:.2f} +- {sf['slope_err'] or 0:.2f} (mean field " \
-                 f"{d['slope_fit_mean_field']['slope']:.2f})"
-    ax.set(xscale="log", yscale="log", xlabel="nbar", ylabel="gamma_0", title=title)
-    ax.legend(fontsize=7)
+    ax.plot(x, mean_field_gamma0(x, xi=xi), "-", color="k", lw=1,
+            label="mean field, uniform layer")
+    ax.plot(x, mean_field_gamma0(0.9 * x, xi=xi), ":", color="k",
+            label="mean field at the thinnest site, nbar (1 - delta)")
+    if d.get("slope_fit_mean_field"):
+        title += f" mean field {d['slope_fit_mean_field']['slope']:.2f}"
+    ax.set(xscale="log", yscale="log", xlabel="nbar", ylabel="gamma_0")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=6.5)
     return _save(fig, out / "fig2_depinning.png")
 
 

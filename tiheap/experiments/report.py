@@ -32,6 +32,17 @@ def _line(lf: dict | None, x: str) -> str:
     return f"({slope}) {x} + ({icpt}), R^2 = {fmt(lf['r2'])}, {lf['n']} gammas"
 
 
+def _chi2(w: dict | None) -> str:
+    """'; chi^2/dof = ..' of a weighted line, with the curvature when it is rejected."""
+    if not w or w.get("chi2_dof") is None:
+        return ""
+    s = f"; chi^2/dof = {fmt(w['chi2_dof'])} (p = {w['p_value']:.2g})"
+    if w.get("rejected") and w.get("curvature") is not None:
+        s += (f": a line is rejected, curvature {fmt(w['curvature'], w['curvature_err'])}"
+              " per gamma^2")
+    return s
+
+
 def answers(r: dict[str, Any]) -> list[tuple[str, str, str]]:
     """(question, answer, definition) rows for the summary table."""
     out = []
@@ -39,8 +50,17 @@ def answers(r: dict[str, Any]) -> list[tuple[str, str, str]]:
     if c:
         st = c["by_L"][str(c["study_L"])]["all"]
         L = c["study_L"]
-        out.append(("4. growth exponent z(gamma)", _line(st["z_fit"], "gamma"),
-                    f"per-run growth-stage fits at L = {L}, median per gamma"))
+        out.append(("4. growth exponent z(gamma)", _line(st["z_fit"], "gamma") + _chi2(
+                    st.get("z_line")), f"per-run growth-stage fits at L = {L}, median per "
+                    "gamma; chi^2 with the medians' errors"))
+        zm = st.get("z_meanV_fit")
+        if zm:
+            out.append(("3/4. z of the mean V(k) (question 3's average)",
+                        f"({fmt(zm['slope'], zm['slope_err'])}) gamma + "
+                        f"({fmt(zm['intercept'], zm['intercept_err'])}); per gamma: " + ", ".join(
+                            f"{row['gamma']:g}: {fmt(row['z_by_average']['mean_V'])}"
+                            for row in st["rows"]) + _chi2(zm),
+                        "growth-stage fit of the arithmetic mean of V over runs"))
         out.append(("5. onset log10 k0 vs log10 gamma", _line(st["log10k0_fit"], "log10 gamma"),
                     f"the same fits at L = {L}"))
         out.append(("3. stages", ", ".join(
@@ -49,29 +69,31 @@ def answers(r: dict[str, Any]) -> list[tuple[str, str, str]]:
             f"k1 {fmt(row['k1']['median'], row['k1']['err'])}" for row in st["rows"]),
             "median over runs +- half its 68% bootstrap interval"))
     d = r.get("depinning")
-    if d and d.get("slopes"):
-        s0 = d["slopes"][0]
-        out.append(("2. depinning slope d ln gamma_0 / d ln nbar",
-                    f"{fmt(s0['measured']['slope'], s0['measured']['slope_err'])} over nbar "
-                    f"{s0['nbar_range'][0]:g}-{s0['nbar_range'][1]:g} (mean field over the "
-                    f"same nbar: {fmt(s0['mean_field']['slope'])})",
-                    f"per-seed bisection, L = {d['L']}, K = {d['shakes']}"))
+    for name, dd in (("mobile", (d or {}).get("mobile")), ("heaps", d)):
+        if dd and dd.get("slopes"):
+            s0 = dd["slopes"][0]
+            what = ("mass keeps moving" if name == "mobile" else "heaplets form within K")
+            out.append((f"2. depinning slope d ln gamma_0 / d ln nbar ({what})",
+                        f"{fmt(s0['measured']['slope'], s0['measured']['slope_err'])} over "
+                        f"nbar {s0['nbar_range'][0]:g}-{s0['nbar_range'][1]:g} (mean field "
+                        f"over the same nbar: {fmt(s0['mean_field']['slope'])})",
+                        f"per-seed bisection, criterion {name}, L = {dd['L']}, "
+                        f"K = {dd['shakes']}"))
     o = r.get("onset")
     if o and o["change"] is None:
         out.append(("6. predictability gamma_c", f"not fitted: {o['change_error']}", ""))
     elif o:
         ch = o["change"]
-        if ch["gamma_c"] is not None:
-            ci = ch["gamma_c_ci68"]
-            ans = f"gamma_c = {fmt(ch['gamma_c'])}" + (
-                f" (68%: {ci[0]:.3g}-{ci[1]:.3g})" if ci else "")
-        else:
-            ans = (f"no gamma_c in gamma {min(ch['gammas']):g}-{max(ch['gammas']):g}: the "
-                   f"{ch['model']} model describes the onset spread (hinge chosen in "
-                   f"{fmt(100 * (ch['hinge_frac'] or 0), digits=2)}% of resamples)")
+        ans = ch["verdict"]
+        if ch["gamma_c"] is None:
+            pct = fmt(100 * (ch["hinge_frac"] or 0), digits=2)
+            ans += f" (hinge chosen in {pct}% of resamples)"
+        flat = ", ".join(f"{g:g}: {f:.2f}" for g, f in zip(ch["gammas"], ch["frac_flat"],
+                                                          strict=True) if f > 0)
+        ans += f"; still flat at K: {flat}" if flat else "; every run grew"
         out.append(("6. predictability gamma_c", ans,
-                    f"change point of the onset spread, L = {o['L']}, {o['seeds']} runs per "
-                    "gamma"))
+                    f"change point of the onset spread and the fraction still flat at K "
+                    f"(censored onsets), L = {o['L']}, {o['seeds']} runs per gamma"))
     return out
 
 

@@ -52,9 +52,10 @@ from ..analysis import (
     ensemble_fit,
     gamma_trends,
     growth_ensemble,
-    loglog_slope,
     mean_field_gamma0,
+    onset_censored_change,
     onset_change,
+    z_by_average,
 )
 from ..analysis.growth import GROWTH_QUANTITIES
 from ..errors import UserError
@@ -62,7 +63,8 @@ from ..params import Params
 from ..provenance import __version__
 from . import coarsening_figures as cf
 from . import figures
-from .depinning_scan import evaluate_runs, scan_thresholds
+from .depinning_map import slopes
+from .depinning_scan import MOBILE_FLOOR, MOBILE_LAST, measure_runs, scan_thresholds
 from .report import write_report
 
 MORPHOLOGY_K = (5, 10, 15, 30, 50)
@@ -72,6 +74,27 @@ DEPINNING_NBAR = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0)
 PRESETS = ("quick", "study")
 #: Sub-ranges of nbar for the depinning slope (thin, few-layer, thick layers).
 DEPINNING_SUBRANGES = ((0.0, 1.0), (1.0, 3.0), (3.0, math.inf))
+
+
+#: The model's readings that `reproduce --nbar/--xi` passes through to every run.
+READINGS = ("nbar", "xi")
+
+
+def _check_readings(readings: dict[str, float]) -> dict[str, float]:
+    """Only READINGS, each valid as a parameter (a physicist-readable refusal)."""
+    bad = sorted(set(readings) - set(READINGS))
+    if bad:
+        raise UserError(f"reproduce passes through only {', '.join(READINGS)}, not "
+                        f"{', '.join(bad)}")
+    out = {k: float(v) for k, v in readings.items() if v is not None}
+    Params(**out)  # ParameterError (a UserError) for nbar <= 0, xi <= 0, ...
+    return out
+
+
+def _readings_tag(readings: dict[str, float]) -> str:
+    """'' for the defaults, else e.g. '_nbar0.8_xi4.214' (a store name suffix)."""
+    p0 = Params()
+    return "".join(f"_{k}{v:.6g}" for k, v in sorted(readings.items()) if v != getattr(p0, k))
 
 
 @dataclass(frozen=True)
@@ -93,6 +116,7 @@ class Sizes:
     depin_seeds: int
     depin_nbar: tuple[float, ...]
     depin_tol: float  # relative to the mean-field value
+    depin_mobile_shakes: int = 10  # K of the "mobile" criterion (K-independent from ~5)
     coarse_gammas: tuple[float, ...] = COARSENING_GAMMAS
     onset_gammas: tuple[float, ...] = ONSET_GAMMAS
     n_boot: int = 200
@@ -122,8 +146,13 @@ class Report:
 
 def reproduce(out: Path, quick: bool = False, workers: int | None = None,
               scheduler: str | None = None, progress: bool = True,
-              preset: str | None = None) -> Report:
-    """Run every part, write the figures, report.md and report.json into `out`."""
+              preset: str | None = None, readings: dict[str, float] | None = None) -> Report:
+    """Run every part, write the figures, report.md and report.json into `out`.
+
+    readings: model parameters the text leaves open (``nbar``, ``xi``) for every
+    run; nbar is not applied to the depinning scan, whose axis it is. Stores
+    of a non-default reading are named after it, so readings never mix.
+    """
     try:
         import matplotlib  # noqa: F401  (only to fail early, before hours of runs)
     except ImportError:
@@ -144,8 +173,10 @@ def reproduce(out: Path, quick: bool = False, workers: int | None = None,
     (out / "stores").mkdir(parents=True, exist_ok=True)
     report = Report(sizes=asdict(sizes), version=__version__)
     report.results["mode"] = name
+    readings = _check_readings(readings or {})
+    report.results["readings"] = {k: readings.get(k, getattr(Params(), k)) for k in READINGS}
     with dask.config.set(DASK_CONFIG), _client(workers, scheduler) as client:
-        ctx = _Ctx(out, sizes, client, progress, report)
+        ctx = _Ctx(out, sizes, client, progress, report, readings)
         for part in (_morphology, _coarsening, _structure, _onset, _depinning):
             t = time.perf_counter()
             part(ctx)
@@ -164,14 +195,18 @@ class _Ctx:
     client: Any
     progress: bool
     report: Report
+    readings: dict[str, float] = field(default_factory=dict)
 
     def sweep(self, name: str, base: dict, axes: dict, snapshots: dict | None = None):
-        """Run (or resume) one sweep into stores/<name>.zarr and open it."""
+        """Run (or resume) one sweep into stores/<name>.zarr and open it; the readings
+        go into its base, and into its name when they are not the defaults."""
         # Lazy, as in `reproduce`: the sweep modules pull in Dask and zarr.
         from ..sweep.dataset import open_sweep
         from ..sweep.runner import run_sweep
         from ..sweep.spec import parse_spec
 
+        base = {**{k: v for k, v in self.readings.items() if k not in axes}, **base}
+        name += _readings_tag(self.readings)
         data = {"base": base, "axes": axes}
         if snapshots:
             data["snapshots"] = snapshots
@@ -255,13 +290,25 @@ def _coarsening(ctx: _Ctx) -> None:
                     row[q] = {"median": e.median, "err": e.median_err, "iqr": e.iqr,
                               "n": e.n_defined, "mean_fit": e.mean_fit,
                               "mean_fit_se": e.mean_fit_se}
+                # Question 3's average: the fit of the arithmetic mean of V, beside the
+                # per-run medians and the fit of mean ln V; runs without a resolved
+                # fast growth are labelled (tiheap.analysis.averaging).
+                avg = z_by_average(k, V[i, :n], runs=fit.runs, n_boot=min(40, sz.n_boot),
+                                   boot_mean_lnV=False, seed=0)
+                row["z_by_average"] = asdict(avg.z)
+                row["run_labels"] = avg.labels.counts
                 if label == "all":
                     row["runs"] = [{"k0": f.k0, "z": f.z, "k1": f.k1, "ks": f.ks,
                                     "model": f.model, "grew": f.grew} for f in fit.runs]
                     row["three_piece"] = _three_piece(k, V[i, :n], sz.n_boot)
                 rows.append(row)
             tr = gamma_trends(gammas, [r["z"]["median"] for r in rows],
-                              [r["k0"]["median"] for r in rows])
+                              [r["k0"]["median"] for r in rows],
+                              z_err=[r["z"]["err"] for r in rows])
+            tr["z_meanV_fit"] = gamma_trends(
+                gammas, [r["z_by_average"]["mean_V"] for r in rows],
+                [r["k0"]["median"] for r in rows],
+                z_err=[r["z_by_average"]["mean_V_se"] for r in rows])["z_line"]
             entry[label] = {"n_seeds": n, "rows": rows, **tr}
         if L == sz.study_L:
             entry["V"] = V.tolist()
@@ -371,10 +418,18 @@ def _onset(ctx: _Ctx) -> None:
         rows.append({"gamma": g, "k0_runs": k0, "z_median": fit["z"].median,
                      "k0_median": fit["k0"].median, "frac_grew": fit.frac_grew})
     try:
-        change, why = asdict(onset_change(gammas, k0s, sz.onset_shakes, n_boot=sz.n_boot,
-                                          seed=0)), None
-    except ValueError as e:  # e.g. too few gammas where runs grew
+        # Runs that never grew within K are censored, not k0 = K (issue #17 item 1).
+        c = onset_censored_change(gammas, k0s, sz.onset_shakes, n_boot=sz.n_boot, seed=0)
+        change = {k: v for k, v in asdict(c).items() if k != "survival"} | {
+            "verdict": c.verdict, "frac_grew": [1.0 - f for f in c.frac_flat],
+            "median_log10_k0": c.q50_log10}
+        why = None
+    except ValueError as e:  # e.g. too few gammas
         change, why = None, str(e)
+    try:
+        old = asdict(onset_change(gammas, k0s, sz.onset_shakes, n_boot=sz.n_boot, seed=0))
+    except ValueError:
+        old = None
     show = {}
     for g in (10.0, 14.0):
         if g in gammas:
@@ -382,43 +437,45 @@ def _onset(ctx: _Ctx) -> None:
     ctx.report.results["onset"] = {"L": sz.onset_L, "shakes": sz.onset_shakes,
                                    "seeds": sz.onset_seeds, "rows": rows,
                                    "change": change, "change_error": why, "k": k.tolist(),
+                                   "change_k0_at_K": old,
                                    "V_shown": show}
 
 
 def _depinning(ctx: _Ctx) -> None:
+    """Both thresholds per seed: "heaps" (V(K)/V(0) >= 1.1 within depin_shakes) and
+    "mobile" (mass still moving over the last shakes of depin_mobile_shakes);
+    `depinning_scan`. The report's "depinning" is the heaps result, as before,
+    with the mobile one under "mobile"."""
     sz = ctx.sizes
     client = ctx.client
     n_workers = max(1, len(client.scheduler_info().get("workers", {})))
 
     def submit(lists):
-        return client.gather(client.map(evaluate_runs, lists, pure=False))
+        return client.gather(client.map(measure_runs, lists, pure=False))
 
-    journal = ctx.out / "stores" / f"depinning_L{sz.depin_L}_K{sz.depin_shakes}.jsonl"
-    rows = scan_thresholds(sz.depin_nbar, list(range(sz.depin_seeds)),
-                           {"L": sz.depin_L, "shakes": sz.depin_shakes}, tol=sz.depin_tol,
-                           journal=journal, submit=submit, tasks=n_workers)
-    p0 = Params()
-    for r in rows:
-        # The noise bound: the thinnest initial site, nbar (1 - delta), depins first.
-        r["gamma0_first_site"] = float(mean_field_gamma0(r["nbar"] * (1 - p0.delta)))
-    good = [r for r in rows if r["gamma0"] is not None]
-    res: dict[str, Any] = {"L": sz.depin_L, "shakes": sz.depin_shakes,
-                           "seeds": sz.depin_seeds, "tolerance_relative": sz.depin_tol,
-                           "criterion": "V(K)/V(0) >= 1.1, per seed; bisection on gamma",
-                           "rows": rows, "slopes": []}
-    nb = np.array([r["nbar"] for r in good])
-    g0 = np.array([r["gamma0"] for r in good])
-    mf = np.array([r["gamma0_mean_field"] for r in good])
-    # The whole range, then thin (nbar <= 1), few-layer (1..3) and thick (>= 3) layers.
-    # The whole range, then thin (nbar <= 1), few-layer (1..3) and thick (>= 3) layers.
-    subsets = [np.ones(nb.size, bool)] + [(nb >= lo) & (nb <= hi) for lo, hi in
-                                          DEPINNING_SUBRANGES]
-    for i, sel in enumerate(subsets):
-        if sel.sum() >= 2 and (i == 0 or not sel.all()):
-            res["slopes"].append({"nbar_range": [float(nb[sel].min()), float(nb[sel].max())],
-                                  "measured": asdict(loglog_slope(nb[sel], g0[sel])),
-                                  "mean_field": asdict(loglog_slope(nb[sel], mf[sel]))})
-    if res["slopes"]:
-        res["slope_fit"] = res["slopes"][0]["measured"]
-        res["slope_fit_mean_field"] = res["slopes"][0]["mean_field"]
-    ctx.report.results["depinning"] = res
+    xi = ctx.readings.get("xi", Params().xi)
+    tag = _readings_tag({"xi": xi})
+    out = {}
+    for criterion, K in (("heaps", sz.depin_shakes), ("mobile", sz.depin_mobile_shakes)):
+        journal = ctx.out / "stores" / f"depinning_L{sz.depin_L}_K{K}{tag}.jsonl"
+        rows = scan_thresholds(sz.depin_nbar, list(range(sz.depin_seeds)),
+                               {"L": sz.depin_L, "shakes": K, "xi": xi}, tol=sz.depin_tol,
+                               criterion=criterion, journal=journal, submit=submit,
+                               tasks=n_workers)
+        p0 = Params()
+        for r in rows:
+            # The noise bound: the thinnest initial site, nbar (1 - delta), depins first.
+            r["gamma0_first_site"] = float(mean_field_gamma0(r["nbar"] * (1 - p0.delta),
+                                                             xi=xi))
+        what = ("V(K)/V(0) >= 1.1" if criterion == "heaps" else
+                f"hops per site >= {MOBILE_FLOOR:g} over the last {MOBILE_LAST} shakes")
+        res: dict[str, Any] = {"L": sz.depin_L, "shakes": K, "seeds": sz.depin_seeds,
+                               "tolerance_relative": sz.depin_tol, "xi": xi,
+                               "criterion": f"{criterion}: {what}, per seed; bisection on "
+                               "gamma", "rows": rows,
+                               "slopes": slopes(rows, DEPINNING_SUBRANGES)}
+        if res["slopes"]:
+            res["slope_fit"] = res["slopes"][0]["measured"]
+            res["slope_fit_mean_field"] = res["slopes"][0]["mean_field"]
+        out[criterion] = res
+    ctx.report.results["depinning"] = out["heaps"] | {"mobile": out["mobile"]}
