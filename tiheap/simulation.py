@@ -36,10 +36,6 @@ __all__ = ["PooledLattices", "Simulation", "advance", "kernel_schedule", "mass_q
 #: the host checks `flying_total` after each launch. Steps after the last
 #: landing are exact no-ops, so this changes only speed.
 STEPS_PER_LAUNCH = {"rows": 32, "replicas": 64, "sites": 8}
-#: Below this many sites per CPU thread the whole flight of a replica runs as
-#: one task ("replicas"): the fixed cost of a parallel pass (~50-70 us here)
-#: is then more than the work it would split.
-SERIAL_SITES_PER_THREAD = 1 << 16
 #: Avalanche sweep pairs per host convergence check, per schedule (a
 #: "replicas" task sweeps until its replica relaxes or the pairs run out).
 SWEEP_PAIRS_PER_CHECK = {"rows": 4, "replicas": 256, "sites": 4}
@@ -157,18 +153,25 @@ def advance(state, p: Params, k: int, lap=None) -> np.ndarray:
 
 def kernel_schedule(state) -> str:
     """How the flight's steps and the avalanche's sweeps are cut into tasks
-    (kernels/flight.py): "sites" on a GPU; on a CPU "replicas" (a replica per
-    task, all its steps or sweeps in it) when each thread has few sites or at
-    least one whole replica to itself, else "rows" (row blocks, a pass per step
-    or sweep). All give the same bits; `state.schedule` overrides the choice."""
+    (kernels/flight.py): "sites" on a GPU, "replicas" (a replica per task, all
+    its steps or sweeps in it) on a CPU. All give the same bits;
+    `state.schedule` overrides the choice (tests, benchmarks).
+
+    "rows" (the lattice's row blocks shared by the threads) is not chosen on
+    its own, from measurement on the project's 2-core machine (issue #18):
+    Taichi 1.7.4's pool ran a loop of a few block_dim-1 tasks on one worker
+    (scripts/pool_probe.py), so the former per-step passes over row blocks
+    were one thread's work plus halo rows and hand-offs (2 threads at 0.92x
+    of 1); the team flight that replaced them runs its members at once but
+    spins at every step's barrier, which on the loaded machine made it 1.8x
+    slower than one task (scripts/ab_flight.py, lockstep). One task per
+    replica is never slower than one thread; batches spread their replicas
+    over the threads."""
     if state.schedule:
         return state.schedule
     if state.site_parallel:
         return "sites"
-    threads = (backend.current().threads if backend.current() else None) or 1
-    if state.R >= threads or state.R * state.L**2 <= threads * SERIAL_SITES_PER_THREAD:
-        return "replicas"
-    return "rows"
+    return "replicas"
 
 
 def mass_quanta(state) -> np.ndarray:

@@ -41,6 +41,9 @@ import taichi as ti
 from . import hop
 from .lattice import laplacian
 
+#: Loop iterations per task of the one-task-per-member (or per-replica) loops: with
+#: block_dim 1 Taichi 1.7.4's CPU pool ran a loop of a few iterations on one worker.
+TASK_SPAN = 512
 NEWTON_STEPS = 8  # landing root: the error squares each step; 3-4 reach f32 resolution
 
 
@@ -434,37 +437,42 @@ def steps_rows(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f3
             s.team_fly[k] = 0
             for w in range(T):
                 s.team_claim[k, w] = 0
-    ti.loop_config(block_dim=1)  # one task per member
-    for w in range(T):
-        k = 0
-        while k < 2 * npairs:
-            if k > 0:
-                # Spin until step k - 1 is done (an atomic read: never hoisted).
-                while ti.atomic_add(s.team_done[None], 0) < k * NB:
-                    pass
-                if k % 2 == 0 and ti.atomic_add(s.team_fly[k - 1], 0) == 0:
-                    break  # after a pair: the state is in buffer 0
-            for hh in range(T):
-                h = (w + hh) % T
-                start = h * NB // T
-                count = (h + 1) * NB // T - start
-                while True:
-                    x = ti.atomic_add(s.team_claim[k, h], 1)
-                    if x >= count:
-                        break
-                    r = (start + x) // nb
-                    b = (start + x) % nb
-                    n = 0
-                    if s.busy[r] != 0:
-                        if k % 2 == 0:
-                            n = _block(s, 0, r, b, step0 + k, dt, nu, xi, n0sq, n1sq)
-                        else:
-                            n = _block(s, 1, r, b, step0 + k, dt, nu, xi, n0sq, n1sq)
-                        s.block_flying[r, b] = n
-                        if n > 0:
-                            ti.atomic_add(s.team_fly[k], n)
-                    ti.atomic_add(s.team_done[None], 1)
-            k += 1
+    # One task per member. A loop of T iterations with block_dim 1 ran its tasks
+    # one after another on one worker of Taichi's pool (scripts/pool_probe.py);
+    # T tasks of TASK_SPAN iterations, only the first of which works, run at once.
+    ti.loop_config(block_dim=TASK_SPAN)
+    for x in range(T * TASK_SPAN):
+        if x % TASK_SPAN == 0:
+            w = x // TASK_SPAN
+            k = 0
+            while k < 2 * npairs:
+                if k > 0:
+                    # Spin until step k - 1 is done (an atomic read: never hoisted).
+                    while ti.atomic_add(s.team_done[None], 0) < k * NB:
+                        pass
+                    if k % 2 == 0 and ti.atomic_add(s.team_fly[k - 1], 0) == 0:
+                        break  # after a pair: the state is in buffer 0
+                for hh in range(T):
+                    h = (w + hh) % T
+                    start = h * NB // T
+                    count = (h + 1) * NB // T - start
+                    while True:
+                        c = ti.atomic_add(s.team_claim[k, h], 1)
+                        if c >= count:
+                            break
+                        r = (start + c) // nb
+                        b = (start + c) % nb
+                        n = 0
+                        if s.busy[r] != 0:
+                            if k % 2 == 0:
+                                n = _block(s, 0, r, b, step0 + k, dt, nu, xi, n0sq, n1sq)
+                            else:
+                                n = _block(s, 1, r, b, step0 + k, dt, nu, xi, n0sq, n1sq)
+                            s.block_flying[r, b] = n
+                            if n > 0:
+                                ti.atomic_add(s.team_fly[k], n)
+                        ti.atomic_add(s.team_done[None], 1)
+                k += 1
     _tally_flying(s, s.block_flying)
 
 
@@ -475,9 +483,10 @@ def steps_replicas(s: ti.template(), npairs: ti.i32, step0: ti.i32, dt: ti.f32, 
     that steps its lattice, row block after row block, until nothing flies (no
     hand-off between steps)."""
     nb = ti.static(s.ring_u.shape[1])
-    ti.loop_config(block_dim=1)  # one task per replica (the default chunk is larger)
-    for r in range(s.seed.shape[0]):
-        if s.busy[r] != 0:
+    ti.loop_config(block_dim=TASK_SPAN)  # one task per replica (see steps_rows)
+    for x in range(s.seed.shape[0] * TASK_SPAN):
+        r = x // TASK_SPAN
+        if x % TASK_SPAN == 0 and s.busy[r] != 0:
             flying = 1
             p = 0
             while p < npairs and flying > 0:
