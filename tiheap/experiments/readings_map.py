@@ -6,10 +6,11 @@ grain diameter d that turns the physical hop scale into lattice units
 seed) and the depinning scans of `depinning_map`, and gives at every
 (nbar, xi) point the answers of questions 2-6:
 
-* ``z_slope``, ``z_intercept``: the line z = intercept + slope gamma through
-  the per-run median z at gamma = 6..14 (`Z_GAMMAS`), weighted by their
-  errors, with chi^2 per degree of freedom; the same line through the z of
-  the arithmetic mean of V (question 3's average) beside it;
+* ``z_slope``, ``z_intercept``: the least-squares line z = intercept +
+  slope gamma through the per-run median z at gamma = 6..14 (`Z_GAMMAS`),
+  with chi^2 per degree of freedom of the medians' errors, p and the
+  curvature; the same line through the z of the arithmetic mean of V
+  (question 3's average) beside it;
 * ``k0_10``: the median onset at gamma = 10 (`K0_GAMMA`);
 * ``gamma_c``: `tiheap.analysis.predictability` over every gamma of the
   point (runs that never grew within K are censored, not k0 = K), or none
@@ -119,20 +120,24 @@ Z_ERR_FLOOR = 0.01
 
 
 def _line_fit(x: np.ndarray, y: np.ndarray, se: np.ndarray | None) -> dict[str, Any] | None:
-    """The z(gamma) line: weighted by the points' errors (chi^2 / dof, p, curvature;
-    `tiheap.analysis.fits.weighted_line_fit`) when they are given, else OLS. The
-    slope and intercept errors quoted for the map are the weighted ones times
-    `scale` = sqrt(chi^2/dof) when the line fits worse than its errors say."""
+    """The z(gamma) line: slope and intercept by ordinary least squares (each gamma
+    counts alike, as a line drawn through the points would; errors from the
+    residuals, so a curved z(gamma) widens them), and, with the points' errors,
+    chi^2 / dof, p, `rejected` and the curvature of the weighted fit
+    (`tiheap.analysis.fits.weighted_line_fit`). When the line is rejected the
+    weighted slope depends on the weights, so it is not the one quoted."""
     if x.size < 2:
         return None
-    if se is None:
-        f = linear_fit(x, y)
-        return {"slope": f.slope, "intercept": f.intercept, "slope_se": f.slope_err,
-                "intercept_se": f.intercept_err, "weighted": False}
-    se = np.where(np.isfinite(se) & (se > Z_ERR_FLOOR), se, Z_ERR_FLOOR)
-    w = asdict(weighted_line_fit(x, y, se))
-    return w | {"slope_se": w["slope_err"] * w["scale"],
-                "intercept_se": w["intercept_err"] * w["scale"], "weighted": True}
+    f = linear_fit(x, y)
+    out = {"slope": f.slope, "intercept": f.intercept, "slope_se": f.slope_err,
+           "intercept_se": f.intercept_err, "n": int(x.size)}
+    if se is not None and x.size >= 3:
+        se = np.where(np.isfinite(se) & (se > Z_ERR_FLOOR), se, Z_ERR_FLOOR)
+        w = asdict(weighted_line_fit(x, y, se))
+        out |= {k: w[k] for k in ("chi2_dof", "p_value", "rejected", "curvature",
+                                  "curvature_err")}
+        out["weighted_slope"] = w["slope"]
+    return out
 
 
 def point_answers(k: np.ndarray, by_gamma: dict[float, np.ndarray], *,
