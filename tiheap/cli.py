@@ -27,7 +27,8 @@ from .params import (
 from .sweep.command import add_sweep_parser, sweep_command
 from .sweep.verify import add_verify_parser, verify_command
 
-SUBCOMMANDS = ("run", "resume", "bench", "reproduce", "sweep", "verify", "analyze", "movie")
+SUBCOMMANDS = ("run", "resume", "bench", "reproduce", "sweep", "verify", "analyze", "movie",
+               "map", "calibrate")
 
 # CLI flag -> parameter name (flags use dashes, TOML keys underscores).
 _PARAM_FLAGS = ["L", "gamma", "nbar", "delta", "shakes", "seed", "xi", "nu", "eta", "cutoff",
@@ -165,6 +166,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="workers of the embedded local cluster (default: one per core)")
     rp.add_argument("--scheduler", default=None,
                     help="a Dask scheduler address or scheduler JSON file instead")
+    rp.add_argument("--nbar", type=_number(float), default=None,
+                    help="the initial thickness for every run (grains; default "
+                    f"{defaults.nbar:g}); not applied to the depinning scan, which scans nbar")
+    rp.add_argument("--xi", type=_number(float), default=None,
+                    help=f"the hop-range scale for every run (lattice units; default "
+                    f"{defaults.xi:g}, grains of 1 mm)")
 
     add_sweep_parser(sub)
     add_verify_parser(sub)
@@ -182,6 +189,35 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--plot", action="store_true",
                     help="a run directory only: also draw V.png, V(k) with its stage fit "
                     "(needs matplotlib)")
+
+    mp = sub.add_parser("map", help="the answers over the readings nbar and xi (from sweeps)",
+                        description="From sweep stores over (xi, nbar, gamma, seed) and the "
+                        "depinning scans of `python -m tiheap.experiments.depinning_map`, "
+                        "the answers at every (nbar, xi): z slope and intercept over gamma "
+                        "= 6-14, k0 at gamma = 10, gamma_c, the depinning slope; writes "
+                        "map.json, map.md and map.png. Needs no Taichi.")
+    mp.add_argument("stores", type=Path, nargs="+", help="sweep stores (zarr directories)")
+    mp.add_argument("--depinning", type=Path, default=None, metavar="FILE",
+                    help="depinning_map.json of the depinning scans")
+    mp.add_argument("--out", type=Path, required=True, help="output directory")
+    mp.add_argument("--K", type=_number(int), default=60,
+                    help="shakes every fit is cut at (default: 60)")
+    mp.add_argument("--boot", type=_number(int), default=100, metavar="N",
+                    help="bootstrap resamples over seeds (default: 100)")
+
+    cal = sub.add_parser("calibrate", help="the readings (nbar, xi) that reproduce observed "
+                         "answers", description="Given observed answers with errors in "
+                         "TARGETS.toml (any of z_slope, z_intercept, k0_10, gamma_c, "
+                         "depin_slope, [k0] at a gamma, [gamma0] at an nbar), find the best "
+                         "nbar and xi on the map, the 1 and 2 sigma regions, and the other "
+                         "answers there; writes calibration.json and misfit.png (and "
+                         "refine.toml when the map does not cover the region).")
+    cal.add_argument("targets", type=Path, help="TARGETS.toml")
+    cal.add_argument("--map", type=Path, default=None, metavar="MAP.json",
+                     help="the map (default: [map] path in TARGETS.toml, else the one "
+                     "shipped in docs/results/map/)")
+    cal.add_argument("--out", type=Path, default=None,
+                     help="output directory (default: TARGETS without its suffix)")
 
     mv = sub.add_parser("movie", help="movies of a sweep's (or a run's) density snapshots",
                         description="One movie per run under STORE/movies/, or with --montage "
@@ -279,10 +315,22 @@ def main(argv: list[str] | None = None) -> int:
             return sweep_command(args)
         if args.command == "verify":
             return verify_command(args)
+        if args.command == "map":
+            from .experiments.readings_map import build_map, write_map
+
+            m = build_map(args.stores, args.depinning, K=args.K, n_boot=args.boot)
+            for path in write_map(m, args.out):
+                print(path)
+            return 0
+        if args.command == "calibrate":
+            from .experiments.calibrate import calibrate_command
+
+            return calibrate_command(args.targets, out=args.out, map_path=args.map)
         if args.command == "reproduce":
             from .experiments.reproduce import reproduce
 
             rep = reproduce(args.out, quick=args.quick, preset=args.preset, workers=args.workers,
+                            readings={"nbar": args.nbar, "xi": args.xi},
                             scheduler=args.scheduler, progress=sys.stderr.isatty())
             print(f"tiheap reproduce ({rep.results['mode']}): figures and report in "
                   f"{args.out}/ ({sum(rep.wall_s.values()):.0f} s)")
