@@ -50,6 +50,8 @@ Z_GAMMAS = (6.0, 8.0, 10.0, 12.0, 14.0)
 K0_GAMMA = 10.0
 #: every fit of the map is cut at this many shakes.
 MAP_K = 60
+#: a z(gamma) line needs this many gammas where z is defined (two give no error).
+MIN_LINE_GAMMAS = 3
 #: the answers a map point gives (and `calibrate` can be given).
 ANSWERS = ("z_slope", "z_intercept", "k0_10", "gamma_c", "depin_slope")
 
@@ -165,12 +167,12 @@ def point_answers(k: np.ndarray, by_gamma: dict[float, np.ndarray], *,
         gammas.append(g)
     res: dict[str, Any] = {"K": K, "gammas": rows}
     zr = [r for r in rows if r["gamma"] in Z_GAMMAS and r["z_median"] is not None]
-    if len(zr) >= 2:
+    if len(zr) >= MIN_LINE_GAMMAS:
         x = np.array([r["gamma"] for r in zr])
         se = np.array([r["z_err"] if r["z_err"] else math.nan for r in zr])
         res["z_line"] = _line_fit(x, np.array([r["z_median"] for r in zr]), se)
     zm = [r for r in rows if r["gamma"] in Z_GAMMAS and r["z_meanV"] is not None]
-    if len(zm) >= 2:
+    if len(zm) >= MIN_LINE_GAMMAS:
         res["z_line_meanV"] = _line_fit(np.array([r["gamma"] for r in zm]),
                                         np.array([r["z_meanV"] for r in zm]), None)
     r10 = [r for r in rows if r["gamma"] == K0_GAMMA]
@@ -199,9 +201,14 @@ def _value(a: Any, name: str) -> tuple[float | None, float | None]:
         return v.get("value"), v.get("err")
     if name == "gamma_c":
         v = a.get("gamma_c") or {}
+        if v.get("gamma_c") is None:
+            return None, None
+        # A corner between two sampled gammas is not known better than half their
+        # spacing, however tight its bootstrap interval (the data do not move it).
         ci = v.get("gamma_c_ci68")
-        err = 0.5 * (ci[1] - ci[0]) if ci else None
-        return v.get("gamma_c"), err
+        gs = np.asarray(v.get("gammas", ()), dtype=float)
+        half = 0.5 * float(np.min(np.diff(gs))) if gs.size >= 2 else 0.0
+        return v["gamma_c"], max(0.5 * (ci[1] - ci[0]) if ci else 0.0, half)
     if name == "depin_slope":
         v = a.get("depin_slope") or {}
         return v.get("slope"), v.get("slope_se")
@@ -283,6 +290,8 @@ def table(m: dict[str, Any]) -> str:
         gcs = _fmt(a["gamma_c"]["value"], a["gamma_c"]["err"])
         if a["gamma_c"]["value"] is None and "model" in gc:
             gcs = f"none ({gc['model']})"
+            if all(f >= 1.0 for f in gc["frac_flat"]):
+                gcs = f"none: no run grew at any gamma (below {min(gc['gammas']):g}?)"
         dh = p.get("depin_slope_heaps") or {}
         lines.append(
             f"| {p['nbar']:g} | {p['grain_diameter_mm']:.3g} | {p['xi']:.4g} | "

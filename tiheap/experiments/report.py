@@ -104,12 +104,20 @@ def write_report(out: Path, rep, definitions: str) -> None:
     data["definitions"] = {"analysis": DEFINITIONS, "reproduce": definitions}
     write_json(to_jsonable(data), out / "report.json")
     r = rep.results
+    rd = r.get("readings") or {}
     lines = [f"# tiheap reproduce ({r['mode']})", "",
              f"tiheap {rep.version}. Wall time: "
              + ", ".join(f"{k} {v:.0f} s" for k, v in rep.wall_s.items()) + ".", "",
-             "Model reading: docs/model.md defaults (xi = 5.959, i.e. grains of 1 mm, and "
-             "nbar = 1 as 'a thin layer'). Every gamma scales as sqrt(1/xi): for other "
-             "grains multiply the gammas below by sqrt(5.959 / xi).", "",
+             f"Model reading: nbar = {rd.get('nbar', 1.0):g}, xi = {rd.get('xi', 5.959):g} "
+             "(docs/model.md's defaults are nbar = 1, 'a thin layer', and xi = 5.959, "
+             "grains of 1 mm). How strongly each answer depends on them "
+             "(docs/results/map/): depinning thresholds scale exactly as sqrt(1/xi) and "
+             "their slope does not depend on xi; z(gamma), k0 and gamma_c depend on both "
+             "nbar and xi, far more than a rescaling of gamma (the lateral coupling nu "
+             "breaks it): at nbar = 1 the z slope is 0.57, 0.34, 0.16 for grains of "
+             "0.5, 1, 2 mm, and 0.63, 0.34, 0.15 for nbar = 0.8, 1, 1.25 at 1 mm; "
+             "gamma_c exists below gamma = 20 only for thin layers (nbar <= 0.8 at 1 mm).",
+             "",
              "## Answers", "", "| question | answer | definition |", "| --- | --- | --- |"]
     lines += [f"| {q} | {a} | {d} |" for q, a, d in answers(r)]
     lines.append("")
