@@ -253,9 +253,14 @@ def build_map(stores: Sequence[str | Path], depinning: str | Path | None = None,
 
 
 def grid(m: dict[str, Any], name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """nbar (n,), xi (m,), value and error (m, n) of one answer; NaN where undefined."""
-    nbs = sorted({p["nbar"] for p in m["points"]})
+    """nbar (n,), xi (m,), value and error (m, n) of one answer; NaN where undefined.
+
+    Only the rectangular part of the map: the nbar present at every xi (extra
+    points along one line, such as the default reading's, are in the table)."""
     xis = sorted({p["xi"] for p in m["points"]})
+    nbs = sorted(set.intersection(*({p["nbar"] for p in m["points"] if p["xi"] == x}
+                                    for x in xis)))
+    m = {"points": [p for p in m["points"] if p["nbar"] in nbs]}
     val = np.full((len(xis), len(nbs)), np.nan)
     err = np.full_like(val, np.nan)
     for p in m["points"]:
