@@ -29,7 +29,10 @@ def _fields(s):
             "inc1": s.inc1.to_numpy()}
 
 
-@pytest.mark.parametrize("schedule,blocks", [("replicas", 8), ("rows", 8), ("rows", 5)])
+# ("rows", 5) and ("rows", 3): uneven blocks, the same code path as 8 and 6 with a
+# ragged last block; slow (-m slow) to keep the default suite inside its budget.
+@pytest.mark.parametrize("schedule,blocks", [("replicas", 8), ("rows", 8),
+                                             pytest.param("rows", 5, marks=pytest.mark.slow)])
 def test_flight_steps_same_bits_with_and_without_skipping(schedule, blocks):
     """After every launch of RK4 steps the whole flight state (h and u bits, flags,
     quanta, both scatter buffers, bounce counters) is the same with skipping on
@@ -62,7 +65,8 @@ def test_flight_steps_same_bits_with_and_without_skipping(schedule, blocks):
         _state.release(off)
 
 
-@pytest.mark.parametrize("schedule,blocks", [("replicas", 6), ("rows", 6), ("rows", 3)])
+@pytest.mark.parametrize("schedule,blocks", [("replicas", 6), ("rows", 6),
+                                             pytest.param("rows", 3, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("skip", [True, False])
 def test_shakes_match_reference_with_and_without_skipping(schedule, blocks, skip):
     """Whole shakes, skipping on or off, bit for bit against the reference."""
