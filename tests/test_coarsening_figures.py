@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from tiheap.analysis import coarsening as co
+from tiheap.experiments import coarsening_evidence as co
 from tiheap.experiments import coarsening_figures as cf
 
 L = 128

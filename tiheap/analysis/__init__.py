@@ -27,11 +27,17 @@
   (`label_runs`, `RunLabels`), and the systematic spread over weights, K cut
   and L (`growth_systematics`, `Systematics`).
 - `fits` also has `weighted_line_fit` (chi^2/dof, p-value, curvature).
-- `coarsening`: heap census and gas fraction on the torus, radial structure
-  factor S(q), q1 and R = 2 pi / q1, growth of R, scaling collapse with its
-  spread, heap-size distribution (`heap_census`, `radial_structure_factor`,
-  `length_growth`, `scaling_collapse`, `heap_size_distribution`,
-  `snapshot_observables`, ...). Needs SciPy.
+- `fields`: the field observables of one density field, computed in the
+  shake loop and on snapshots: heap census and gas fraction on the torus,
+  radial structure factor S(q), q1 and R = 2 pi / q1 (`heap_census`,
+  `label_torus`, `radial_structure_factor`, `first_moment`,
+  `shake_observables`). Needs SciPy.
+- `scaling`: across shakes and runs: growth of R, scaling collapse with its
+  spread, heap-size distribution (`length_growth`, `scaling_collapse`,
+  `heap_size_distribution`).
+- `coarsening`: the two above under their old module name (compatibility).
+  Reading sweep stores (`snapshot_observables`, `ensemble_coarsening`) is in
+  `tiheap.experiments.coarsening_evidence`.
 
 Each module's docstring states the exact definitions.
 """
@@ -59,22 +65,17 @@ from .censored import (
     onset_censored_change,
     onset_survival,
 )
-from .coarsening import (
-    Collapse,
+from .depinning import bisect_threshold, grew, grew_fraction, loglog_slope, mean_field_gamma0
+from .ensemble import EnsembleFit, Estimate, ensemble
+from .fields import (
     HeapCensus,
     RadialS,
     first_moment,
     heap_census,
-    heap_size_distribution,
     label_torus,
-    length_growth,
     radial_structure_factor,
-    scaling_collapse,
     shake_observables,
-    snapshot_observables,
 )
-from .depinning import bisect_threshold, grew, grew_fraction, loglog_slope, mean_field_gamma0
-from .ensemble import EnsembleFit, Estimate, ensemble
 from .fits import LinearFit, WeightedLine, chi2_sf, linear_fit, weighted_line_fit
 from .growth import GrowthFit, fit_growth, growth_ensemble
 from .predictability import (
@@ -86,6 +87,7 @@ from .predictability import (
     onset_spread,
     onset_spread_by_gamma,
 )
+from .scaling import Collapse, heap_size_distribution, length_growth, scaling_collapse
 from .stages import DEFAULT_MIN_RISE, StageFit, ensemble_fit, fit_stages
 from .trends import gamma_trends
 
@@ -121,7 +123,6 @@ __all__ = [
     "radial_structure_factor",
     "scaling_collapse",
     "shake_observables",
-    "snapshot_observables",
     "DEFAULT_MIN_RISE",
     "EnsembleFit",
     "Estimate",

@@ -17,7 +17,6 @@ from typing import Any
 
 import numpy as np
 
-from ..analysis import coarsening as co
 from ..analysis import ensemble_fit, fit_growth, fit_stages, gamma_trends, growth_ensemble
 from ..analysis.averaging import AVERAGING_DEFINITION, z_by_average
 from ..analysis.censored import (
@@ -30,6 +29,7 @@ from ..analysis.growth import GROWTH_QUANTITIES
 from ..analysis.predictability import ONSET_CHANGE_DEFINITION, onset_change, onset_spread
 from ..errors import UserError
 from ..output.jsonio import to_jsonable, write_json
+from . import coarsening_evidence as co
 
 __all__ = ["DEFINITIONS", "analyze", "analyze_command", "format_table"]
 

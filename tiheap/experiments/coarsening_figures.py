@@ -2,14 +2,14 @@
 collapse, N(k) and the gas fraction, R(k) against V(k)^(1/3).
 
 The drawing functions take plain arrays or the dicts of
-`tiheap.analysis.coarsening.ensemble_coarsening`; `evidence` runs the whole
-chain on opened sweeps (`tiheap.open_sweep`) and writes the figures and a
-small JSON of numbers. From the command line:
+`tiheap.experiments.coarsening_evidence.ensemble_coarsening`; `evidence` runs
+the whole chain on opened sweeps (`tiheap.open_sweep`) and writes the figures
+and a small JSON of numbers. From the command line:
 
     python -m tiheap.experiments.coarsening_figures STORE.zarr [STORE.zarr ...]
         --out DIR [--collapse-gamma G ...] [--detail-L L ...]
 
-Definitions are those of tiheap/analysis/coarsening.py (docs/coarsening.md).
+Definitions are those of tiheap/analysis/fields.py and scaling.py (docs/coarsening.md).
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from ..analysis import coarsening as co
+from ..analysis.scaling import DEFAULT_COLLAPSE_WINDOW, scaling_collapse
+from . import coarsening_evidence as ev
 
 
 def _plt():
@@ -52,7 +53,7 @@ def _colors(n: int):
 
 def fig_structure_factor(path: Path, q: np.ndarray, S: np.ndarray, ks: Sequence[int], *,
                          collapse_ks: Sequence[int] | None = None, title: str = "",
-                         window: tuple[float, float] = co.DEFAULT_COLLAPSE_WINDOW,
+                         window: tuple[float, float] = DEFAULT_COLLAPSE_WINDOW,
                          noise: float | None = None) -> Path:
     """Left: S(q) at each snapshot k (rows of S, shells q). Middle and right:
     the collapse of the snapshots `collapse_ks` (default all with k >= 1),
@@ -74,7 +75,7 @@ def fig_structure_factor(path: Path, q: np.ndarray, S: np.ndarray, ks: Sequence[
     rows = [j for j, k in enumerate(ks) if k in set(sel_k.tolist())]
     for ax, norm, label in ((axes[1], "variance", "q1^2 S / (integral of q S dq)"),
                             (axes[2], "q1^2", "q1^2 S")):
-        c = co.scaling_collapse(q, S[rows], normalize=norm, window=window)
+        c = scaling_collapse(q, S[rows], normalize=norm, window=window)
         for x, F, j in zip(c.x, c.F, rows, strict=False):
             ax.loglog(x, F, color=cols[j], lw=1.2, label=f"k = {int(ks[j])}")
         ax.axvspan(*window, color="0.9", zorder=0)
@@ -232,11 +233,11 @@ def evidence(stores: Sequence[str | Path], out: str | Path, *,
     by_L: dict[int, list[dict[str, Any]]] = {}
     for store in stores:
         ds = open_sweep(store)
-        obs, masses = co.snapshot_observables(ds)
+        obs, masses = ev.snapshot_observables(ds)
         L = int(obs.attrs["L"])
         tag = f"L{L}"
         gammas = [float(g) for g in obs["gamma"].values]
-        results = [co.ensemble_coarsening(obs, ds, g) for g in gammas]
+        results = [ev.ensemble_coarsening(obs, ds, g) for g in gammas]
         by_L[L] = results
         figs = []
         detail = detail_Ls is None or L in detail_Ls
@@ -254,14 +255,7 @@ def evidence(stores: Sequence[str | Path], out: str | Path, *,
         ks = np.asarray(obs["snapshot_k"].values)
         hk = list(heap_size_ks) if heap_size_ks is not None else ks[ks >= 1][-3:].tolist()
         g_mid = gammas[len(gammas) // 2]
-        gi = gammas.index(g_mid)
-        dims = [d for d in obs["S"].dims if d not in ("snap", "q")]
-        dists = {}
-        for kk in hk:
-            j = int(np.flatnonzero(ks == kk)[0])
-            parts = [m for idx, m in masses.items()
-                     if idx[-1] == j and idx[dims.index("gamma")] == gi]
-            dists[f"k = {kk}"] = co.heap_size_distribution(parts, bins=10)
+        dists = ev.heap_size_distributions(obs, masses, gammas.index(g_mid), hk, bins=10)
         if detail:
             figs.append(fig_heap_sizes(out / f"heap_sizes_{tag}_gamma{g_mid:g}.png", dists,
                                        title=f"Heap masses, L = {L}, gamma = {g_mid:g}"))

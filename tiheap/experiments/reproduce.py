@@ -46,9 +46,6 @@ from typing import Any
 import numpy as np
 
 from ..analysis import (
-    coarsening as co,
-)
-from ..analysis import (
     ensemble_fit,
     gamma_trends,
     growth_ensemble,
@@ -61,6 +58,7 @@ from ..analysis.growth import GROWTH_QUANTITIES
 from ..errors import UserError
 from ..params import Params
 from ..provenance import __version__
+from . import coarsening_evidence as co
 from . import coarsening_figures as cf
 from . import figures
 from .depinning_map import slopes
