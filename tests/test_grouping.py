@@ -1,4 +1,6 @@
-"""Which runs of a sweep share a batch (no Taichi needed)."""
+"""Which runs of a sweep share a batch (Taichi only to count the State's fields)."""
+
+import pytest
 
 from tiheap.params import Params
 from tiheap.sweep.grouping import AUTO_BATCH_MAX_L, AUTO_BATCH_MAX_R, BATCH_MAX_BYTES, group_runs
@@ -38,11 +40,23 @@ def test_explicit_batch_size_and_incompatible_runs():
     assert all(len({r.params.nu for r in t}) == 1 for t in tasks)
 
 
-def test_memory_cap():
-    """A batch's fields stay under BATCH_MAX_BYTES: at L = 2048 (49 B per site)
-    that is 10 replicas, so 25 runs asked as one batch become 3 tasks."""
+@pytest.mark.parametrize("arch, schedule", [("cpu", None), ("cuda", "sites"),
+                                            ("gpu", "sites"), (None, "sites")])
+def test_memory_cap_counts_the_fields_of_the_schedule(pooled_state, arch, schedule) -> None:
+    """A batch's lattice fields stay under BATCH_MAX_BYTES, counted from the
+    State's real fields (the GPU schedule's stage fields included; an arch that
+    may run either counts the larger): the cap's own number of runs fits in one
+    task, one run more does not. A cap computed from the wrong bytes per site
+    (e.g. the CPU's 42 on a GPU: 48 replicas at L = 1024, not 34) fails here."""
+    per_site = pooled_state(8, schedule).bytes_per_site()
+    L = 1024
+    cap = BATCH_MAX_BYTES // (per_site * L * L)
+    assert 1 < cap < 64
+    assert sizes(group_runs(runs(cap, L=L), 64, slots=1, arch=arch)) == [cap]
+    assert sorted(sizes(group_runs(runs(cap + 1, L=L), 64, slots=1, arch=arch))) == \
+        [(cap + 1) // 2, (cap + 2) // 2]
+    # 25 runs asked as one batch at L = 2048: nearly equal tasks under the cap.
     L = 2048
-    cap = BATCH_MAX_BYTES // (49 * L * L)
-    assert cap == 10
-    tasks = group_runs(runs(25, L=L), 25, slots=1)
-    assert sizes(tasks) == [8, 9, 8]
+    cap = BATCH_MAX_BYTES // (per_site * L * L)
+    tasks = sizes(group_runs(runs(25, L=L), 25, slots=1, arch=arch))
+    assert max(tasks) <= cap and len(tasks) == -(-25 // cap) and max(tasks) - min(tasks) <= 1

@@ -20,19 +20,41 @@ from .spec import RunSpec
 AUTO_BATCH_MAX_L = 256
 #: "auto" puts at most this many runs in one batch.
 AUTO_BATCH_MAX_R = 64
-#: No batch's lattice fields may take more than this (42 B per site and replica on
-#: a CPU; the GPU schedule's stage fields add 17).
+#: No batch's lattice fields may take more than this.
 BATCH_MAX_BYTES = 2 << 30
+#: Bytes of the (R, L, L) fields of `tiheap.state.State` per site and replica
+#: with the CPU schedules (tests/test_batch.py checks it against the fields).
 BYTES_PER_SITE = 42
+#: The same with the GPU schedule, whose whole-lattice stage fields (ua, ub,
+#: acc_u, acc_h: f32; stage_fly: i8) add 17 B per site.
+GPU_BYTES_PER_SITE = BYTES_PER_SITE + 17
 
 
-def group_runs(runs: Sequence[RunSpec], batch: int | str, slots: int) -> list[list[RunSpec]]:
+def bytes_per_site(arch: str | None) -> int:
+    """Lattice bytes per site and replica of a batch on `arch`.
+
+    Only "cpu" runs the CPU schedules for sure; every other arch ("cuda",
+    "vulkan", "metal", "gpu", which may fall back to the CPU, or unknown) is
+    counted with the GPU schedule's fields, the larger.
+    """
+    return BYTES_PER_SITE if arch == "cpu" else GPU_BYTES_PER_SITE
+
+
+def max_batch(L: int, arch: str | None) -> int:
+    """The most replicas of an L x L lattice whose fields fit in BATCH_MAX_BYTES."""
+    return max(1, BATCH_MAX_BYTES // (bytes_per_site(arch) * L * L))
+
+
+def group_runs(runs: Sequence[RunSpec], batch: int | str, slots: int,
+               arch: str | None = None) -> list[list[RunSpec]]:
     """Split `runs` into tasks: lists of runs that may share a batch.
 
     `batch` is the most runs per task ("auto": see AUTO_BATCH_*), `slots` the
     number of tasks the cluster runs at once; "auto" makes at least that many
     tasks per group of compatible runs so that every worker has work. Order
-    within the sweep is kept as far as the grouping allows.
+    within the sweep is kept as far as the grouping allows. No batch takes more
+    than BATCH_MAX_BYTES of lattice fields on `arch` (see `bytes_per_site`;
+    None counts the GPU schedule's).
     """
     groups: dict[tuple, list[RunSpec]] = {}
     for run in runs:
@@ -45,7 +67,7 @@ def group_runs(runs: Sequence[RunSpec], batch: int | str, slots: int) -> list[li
                                                      math.ceil(len(members) / max(1, slots)))
         else:
             size = int(batch)
-        size = max(1, min(size, BATCH_MAX_BYTES // (BYTES_PER_SITE * L * L)))
+        size = max(1, min(size, max_batch(L, arch)))
         n_tasks = math.ceil(len(members) / size)
         # Nearly equal chunks: 10 runs in batches of at most 4 -> 4, 3, 3.
         bounds = [round(i * len(members) / n_tasks) for i in range(n_tasks + 1)]
