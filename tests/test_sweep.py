@@ -517,3 +517,28 @@ def test_batched_sweep_records_the_batch(tmp_path: Path, client) -> None:
         want = fresh_run(Params(L=16, shakes=3, gamma=p["gamma"], seed=p["seed"]))
         np.testing.assert_array_equal(got["series"]["V"], [r.V for r in want])
         np.testing.assert_array_equal(got["snapshots"][-1].sum(), np.float32(want[-1].mass))
+
+
+def test_auto_batching_says_once_when_the_worker_count_cannot_be_read() -> None:
+    """runner._slots: "auto" fills the cluster's workers; when the scheduler does
+    not say how many (or has none yet), one slot is assumed and said, once."""
+    from tiheap.sweep import runner
+
+    class Client:
+        def __init__(self, workers) -> None:
+            self.workers = workers
+
+        def scheduler_info(self) -> dict:
+            if self.workers is None:
+                raise OSError("the scheduler went away")
+            return {"workers": self.workers}
+
+    notes: list[str] = []
+    assert runner._slots(Client(None), "auto", notes.append) == 1
+    assert len(notes) == 1 and "cannot read the scheduler's worker count" in notes[0]
+    assert "assumes one worker slot" in notes[0] and "\n" not in notes[0]
+    assert runner._slots(Client({}), "auto", notes.append) == 1
+    assert len(notes) == 2 and "no worker yet" in notes[1]
+    assert runner._slots(Client({"a": {}, "b": {}, "c": {}}), "auto", notes.append) == 3
+    assert runner._slots(Client(None), 4, notes.append) == 1  # an explicit size needs no count
+    assert len(notes) == 2

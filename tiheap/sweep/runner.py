@@ -23,6 +23,7 @@ import os
 import sys
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -65,6 +66,11 @@ DASK_CONFIG = {
 #: loses at most about this much work per worker (on the CPU; GPU tasks are
 #: not cut). Batching still pays at a few runs per task.
 BATCH_BUDGET_S = 180.0
+
+#: While tasks run, the driver checks at least this often (seconds) that its
+#: store lock was not taken over (`StoreLock.check`); if it was, it cancels
+#: what is queued and stops.
+LOCK_CHECK_S = 2.0
 
 
 @dataclass
@@ -143,7 +149,9 @@ def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None
     manifest (arrays, shapes, chunk sizes), or with `verify` the full
     checksum check; a group that fails is set aside (`store.set_aside`, never
     deleted) and redone. The store is locked for the whole call (`lock`): a
-    second driver on the same store raises `StoreLocked`.
+    second driver on the same store raises `StoreLocked`, and a driver whose
+    lock another one took over raises `LockLost` before its next write
+    (cancelling its queued tasks).
     """
     t0 = time.perf_counter()
     _check_not_spawned_child()
@@ -172,22 +180,28 @@ def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None
         client_kwargs(scheduler)  # a bad name is bad input: say so before any work
 
     runs = spec.runs()
-    with StoreLock(store_path, "sweep"):
+    # lock.check() before each write of the driver: one whose lock was taken
+    # over stops there (LockLost, one line), the other driver carries on.
+    with StoreLock(store_path, "sweep") as lock:
+        lock.check()
         _store.init_store(store_path, spec.to_dict(), spec.axes, spec.base_params,
                           {r.run_id: r.coords for r in runs})
         result = SweepResult(store=store_path, total=len(runs))
         checks = _store.check_runs(store_path, [r.run_id for r in runs], full=verify)
         for rid, (status, reason) in checks.items():
             if status in (_store.PARTIAL, _store.DAMAGED):
+                lock.check()
                 result.damaged[rid] = (reason, _store.set_aside(store_path, rid, reason))
         result.skipped = [r.run_id for r in runs if checks[r.run_id][0] == _store.COMPLETE]
         todo = [r for r in runs if checks[r.run_id][0] != _store.COMPLETE]
         if todo:
             import dask
 
+            lock.check()
             with dask.config.set(DASK_CONFIG):
                 _execute(spec, todo, store_path, result, workers, scheduler, mode,
-                         retries, report_every)
+                         retries, report_every, lock)
+        lock.check()
         _store.cleanup_staging(store_path)
     result.wall_s = time.perf_counter() - t0
     return result
@@ -210,7 +224,7 @@ def _check_not_spawned_child() -> None:
 
 def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: SweepResult,
              workers: int | None, scheduler: Any, mode: str, retries: int,
-             report_every: float) -> None:
+             report_every: float, lock: StoreLock | None = None) -> None:
     from distributed import as_completed
 
     from .grouping import group_runs
@@ -295,14 +309,20 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
 
         # Tasks run one at a time per worker process (see task), whatever its
         # thread count: the worker count is what "auto" fills.
-        tasks = group_runs(todo, spec.batch, max(1, len(_workers(client) or {})))
+        tasks = group_runs(todo, spec.batch, _slots(client, spec.batch, note), arch=spec.arch)
         if spec.batch == "auto" and spec.arch == "cpu":
             tasks = bound_batches(tasks, BATCH_BUDGET_S, spec.threads or 1)
         prog.note(f"tiheap sweep: {len(todo)} of {result.total} runs to do, in {len(tasks)} "
                   f"task{'s' if len(tasks) != 1 else ''}, into {store_path}")
+        if lock is not None:
+            lock.check()
         pending = as_completed([submit(g, 1) for g in tasks])
+        checked = time.monotonic()
         try:
             while not pending.is_empty():
+                if lock is not None and time.monotonic() - checked >= LOCK_CHECK_S:
+                    lock.check()  # lost: cancel what is queued (below) and stop
+                    checked = time.monotonic()
                 batch = pending.next_batch(block=False)
                 for fut in batch:
                     finished(fut)
@@ -356,6 +376,24 @@ def _has_bokeh() -> bool:
     import importlib.util
 
     return importlib.util.find_spec("bokeh") is not None
+
+
+def _slots(client: Any, batch: int | str, note: Callable[[str], None]) -> int:
+    """How many tasks the cluster runs at once (its workers), for "auto" batching.
+
+    When the scheduler does not say (or has no worker yet), one slot is assumed,
+    and with "auto" batching the driver says so, once: the batches are then as
+    large as "auto" allows, and the work may spread over fewer workers than
+    there are.
+    """
+    info = _workers(client)
+    n = len(info) if info is not None else 0
+    if n < 1 and batch == "auto":
+        why = ("cannot read the scheduler's worker count" if info is None else
+               "the scheduler has no worker yet")
+        note(f"tiheap sweep: {why}; \"auto\" batching assumes one worker slot (large "
+             f"batches, possibly fewer tasks than workers; set [run] batch to choose)")
+    return max(1, n)
 
 
 def _workers(client: Any) -> dict | None:

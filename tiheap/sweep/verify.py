@@ -91,7 +91,7 @@ def verify_store(store: str | Path, repair: bool = False, full: bool = True) -> 
     run_ids = listed + [g for g in _store.group_names(store)
                         if g not in set(listed) and (store / g / "zarr.json").exists()]
     result = VerifyResult(store=store, full=full)
-    with StoreLock(store, "verify --repair") if repair else contextlib.nullcontext():
+    with StoreLock(store, "verify --repair") if repair else contextlib.nullcontext() as lock:
         for rid, (status, reason) in _store.check_runs(store, run_ids, full=full).items():
             if status == _store.COMPLETE:
                 result.intact.append(rid)
@@ -100,6 +100,7 @@ def verify_store(store: str | Path, repair: bool = False, full: bool = True) -> 
             else:
                 result.damaged[rid] = f"{status}: {reason}"
                 if repair:
+                    lock.check()  # taken over meanwhile: stop before moving anything
                     result.moved[rid] = _store.set_aside(store, rid, reason)
     result.wall_s = time.perf_counter() - t0
     return result
