@@ -30,6 +30,7 @@ from ..analysis.predictability import ONSET_CHANGE_DEFINITION, onset_change, ons
 from ..errors import UserError
 from ..output.jsonio import to_jsonable, write_json
 from . import coarsening_evidence as co
+from .text import fit_line
 
 __all__ = ["DEFINITIONS", "analyze", "analyze_command", "format_table"]
 
@@ -419,14 +420,7 @@ def _cell(v: Any, width: int, digits: int = 4) -> str:
 def _line_text(name: str, lf: Mapping[str, Any] | None, x: str) -> str:
     if lf is None:
         return f"  {name}: fewer than two gammas with a value"
-
-    def pm(a: Any, b: Any) -> str:
-        s = f"{_num(a):.4g}"
-        return s + (f" +- {_num(b):.2g}" if _finite(b) else "")
-
-    return (f"  {name} = ({pm(lf['slope'], lf['slope_err'])}) {x} + "
-            f"({pm(lf['intercept'], lf['intercept_err'])}), R^2 = {_num(lf['r2']):.4g}, "
-            f"{int(lf['n'])} points")
+    return f"  {name} = " + fit_line(lf, x, digits=4, count="points")
 
 
 def _wline_text(wl: Mapping[str, Any] | None) -> str:

@@ -25,27 +25,11 @@ import numpy as np
 
 from ..analysis.scaling import DEFAULT_COLLAPSE_WINDOW, scaling_collapse
 from . import coarsening_evidence as ev
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    _plt().close(fig)
-    return path
+from .plotting import pyplot, save_figure
 
 
 def _colors(n: int):
-    return _plt().cm.viridis(np.linspace(0.0, 0.9, max(n, 1)))
+    return pyplot().cm.viridis(np.linspace(0.0, 0.9, max(n, 1)))
 
 
 # ---- S(q, k) and its collapse ---------------------------------------------------------
@@ -59,7 +43,7 @@ def fig_structure_factor(path: Path, q: np.ndarray, S: np.ndarray, ks: Sequence[
     the collapse of the snapshots `collapse_ks` (default all with k >= 1),
     normalised by the variance (shape) and by q1^2 alone, with the spread in
     the window."""
-    plt = _plt()
+    plt = pyplot()
     ks = np.asarray(ks)
     sel_k = ks[ks >= 1] if collapse_ks is None else np.asarray(collapse_ks)
     fig, axes = plt.subplots(1, 3, figsize=(13.5, 4.2), layout="constrained")
@@ -87,7 +71,7 @@ def fig_structure_factor(path: Path, q: np.ndarray, S: np.ndarray, ks: Sequence[
         ax.legend(fontsize=7)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 # ---- N(k), gas fraction ------------------------------------------------------------------
@@ -96,7 +80,7 @@ def fig_structure_factor(path: Path, q: np.ndarray, S: np.ndarray, ks: Sequence[
 def fig_census(path: Path, results: Sequence[dict[str, Any]], title: str = "") -> Path:
     """N(k) and the gas fraction against k (snapshot shakes, k >= 1) for each
     gamma's `ensemble_coarsening` dict: mean over seeds, standard-error bars."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10.5, 4.0), layout="constrained")
     for r, col in zip(results, _colors(len(results)), strict=True):
         k = np.asarray(r["k"])
@@ -113,7 +97,7 @@ def fig_census(path: Path, results: Sequence[dict[str, Any]], title: str = "") -
         ax.legend(fontsize=7)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 # ---- R(k) against V(k)^(1/3) -------------------------------------------------------------
@@ -123,7 +107,7 @@ def fig_lengths(path: Path, results: Sequence[dict[str, Any]], title: str = "") 
     """Left: R_ens = 2 pi / q1 against l = V^(1/3) at the snapshot shakes
     (k >= 1), with the slope-1 line through the last collapse point; right:
     R / l against k."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10.5, 4.0), layout="constrained")
     for r, col in zip(results, _colors(len(results)), strict=True):
         k = np.asarray(r["k"])
@@ -150,14 +134,14 @@ def fig_lengths(path: Path, results: Sequence[dict[str, Any]], title: str = "") 
         ax.title.set_fontsize(9)
     if title:
         fig.suptitle(title + " (filled: R <= L/4, used in the collapse)")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def fig_finite_size(path: Path, by_L: dict[int, Sequence[dict[str, Any]]],
                     gammas: Sequence[float]) -> Path:
     """R_ens(k) and l(k) = V^(1/3) at the snapshot shakes for each lattice size,
     one panel per gamma: where the curves of two L agree, L does not matter."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(gammas), figsize=(4.2 * len(gammas), 3.8),
                              layout="constrained", squeeze=False)
     Ls = sorted(by_L)
@@ -176,7 +160,7 @@ def fig_finite_size(path: Path, by_L: dict[int, Sequence[dict[str, Any]]],
         ax.set(xlabel="k (shakes)", ylabel="length (a)", title=f"gamma = {g:g}")
         ax.legend(fontsize=6)
     fig.suptitle("R = 2 pi / q1 and 10 V^(1/3) by lattice size (dotted: L/4)")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 # ---- heap-size distribution --------------------------------------------------------------
@@ -184,7 +168,7 @@ def fig_finite_size(path: Path, by_L: dict[int, Sequence[dict[str, Any]]],
 
 def fig_heap_sizes(path: Path, dists: dict[str, dict[str, Any]], title: str = "") -> Path:
     """Scaled heap-mass distributions P(m / <m>), one curve per label (e.g. a shake)."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 4.0), layout="constrained")
     for (label, d), col in zip(dists.items(), _colors(len(dists)), strict=True):
         ok = d["density"] > 0
@@ -192,7 +176,7 @@ def fig_heap_sizes(path: Path, dists: dict[str, dict[str, Any]], title: str = ""
                   label=f"{label} ({d['n_heaps']} heaps)")
     ax.set(xlabel="m / <m>", ylabel="probability density", title=title or "Heap masses")
     ax.legend(fontsize=7)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 # ---- the whole chain on sweeps ----------------------------------------------------------

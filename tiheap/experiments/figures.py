@@ -12,15 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..analysis import mean_field_gamma0
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+from .plotting import pyplot, save_figure
 
 
 def draw_all(out: Path, report) -> list[Path]:
@@ -39,7 +31,7 @@ def draw_all(out: Path, report) -> list[Path]:
 
 
 def fig1_morphology(out: Path, m: dict) -> Path:
-    plt = _plt()
+    plt = pyplot()
     z = np.load(out / m["snapshots_file"])
     snaps, ks, gammas = z["snapshots"], z["k"], z["gamma"]
     vmax = float(np.nanmax(snaps))
@@ -58,12 +50,12 @@ def fig1_morphology(out: Path, m: dict) -> Path:
                 ax.set_ylabel(f"gamma = {g:g}")
     fig.colorbar(im, ax=axes, shrink=0.8, label="n (grains)")
     fig.suptitle(f"Morphology, L = {m['L']} (bright: heaplets, dark: granular gas)")
-    return _save(fig, out / "fig1_morphology.png")
+    return save_figure(fig, out / "fig1_morphology.png")
 
 
 def fig2_depinning(out: Path, d: dict) -> Path:
     """gamma_0(nbar) by both criteria (mass moving; heaplets within K) and mean field."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.2, 4.6))
     xi = d.get("xi", 5.959)
     parts = [("heaps", d, "o", "C0")] + ([("mobile", d["mobile"], "s", "C3")]
@@ -93,11 +85,11 @@ def fig2_depinning(out: Path, d: dict) -> Path:
     ax.set(xscale="log", yscale="log", xlabel="nbar", ylabel="gamma_0")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=6.5)
-    return _save(fig, out / "fig2_depinning.png")
+    return save_figure(fig, out / "fig2_depinning.png")
 
 
 def fig3_coarsening(out: Path, c: dict) -> Path:
-    plt = _plt()
+    plt = pyplot()
     st = c["by_L"][str(c["study_L"])]
     k = np.array(st["k"])
     V = np.array(st["V"], float)  # (gamma, seed, k)
@@ -120,13 +112,13 @@ def fig3_coarsening(out: Path, c: dict) -> Path:
            title=f"Coarsening, L = {st['L']}, mean ln V of {st['seeds']} runs\nband: +-1 s.e.; "
                  "v: onset k0; ^: end of fast growth k1 (medians)")
     ax.legend(fontsize=8)
-    return _save(fig, out / "fig3_coarsening.png")
+    return save_figure(fig, out / "fig3_coarsening.png")
 
 
 def _per_L(out: Path, c: dict, q: str, xmap, ymap, fit_key: str, name: str, **axes) -> Path:
     """A quantity's per-gamma medians, one curve per L (same seeds at every L), and
     the line fit at the study L over all its seeds."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.8, 4.4))
     for L in sorted(int(a) for a in c["by_L"]):
         e = c["by_L"][str(L)]
@@ -150,7 +142,7 @@ def _per_L(out: Path, c: dict, q: str, xmap, ymap, fit_key: str, name: str, **ax
                       f"{f['slope_err'] or 0:.2g}")
     ax.set(**axes)
     ax.legend(fontsize=7)
-    return _save(fig, out / f"{name}.png")
+    return save_figure(fig, out / f"{name}.png")
 
 
 def fig4_growth_exponent(out: Path, c: dict) -> Path:
@@ -165,7 +157,7 @@ def fig5_onset(out: Path, c: dict) -> Path:
 
 
 def fig6_predictability(out: Path, o: dict) -> Path:
-    plt = _plt()
+    plt = pyplot()
     k = np.array(o["k"])
     shown = o["V_shown"]
     fig, axes = plt.subplots(1, max(1, len(shown)), figsize=(5 * max(1, len(shown)), 4.2),
@@ -183,16 +175,16 @@ def fig6_predictability(out: Path, o: dict) -> Path:
     axes[0, 0].set_ylabel("V")
     if not ch:
         fig.suptitle(f"Predictability of the onset (L = {o['L']}): {o['change_error']}")
-        return _save(fig, out / "fig6_predictability.png")
+        return save_figure(fig, out / "fig6_predictability.png")
     gc = ch["gamma_c"]
     fig.suptitle(f"Predictability of the onset (L = {o['L']}); gamma_c = {gc:.3g}"
                  if gc is not None else f"Predictability of the onset (L = {o['L']}); no "
                  f"change point in gamma {min(ch['gammas']):g}-{max(ch['gammas']):g}")
-    return _save(fig, out / "fig6_predictability.png")
+    return save_figure(fig, out / "fig6_predictability.png")
 
 
 def fig7_onset_distribution(out: Path, o: dict) -> Path:
-    plt = _plt()
+    plt = pyplot()
     ch = o["change"]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4.2))
     if ch is None:
@@ -208,7 +200,7 @@ def fig7_onset_distribution(out: Path, o: dict) -> Path:
     a1.set(xlabel="gamma", ylabel="log10 k0 (one dot per run)",
            title=f"Onset distribution, L = {o['L']}, K = {o['shakes']}")
     if ch is None:
-        return _save(fig, out / "fig7_onset_distribution.png")
+        return save_figure(fig, out / "fig7_onset_distribution.png")
     g = np.array(ch["gammas"])
     s = np.array([np.nan if v is None else v for v in ch["spread"]])
     a2.errorbar(g, s, yerr=ch["spread_se"], fmt="o", capsize=3, label="IQR of log10 k0")
@@ -218,14 +210,4 @@ def fig7_onset_distribution(out: Path, o: dict) -> Path:
                    label=("gamma_c" if ch["gamma_c"] is not None else "best hinge (not chosen)"))
     a2.set(xlabel="gamma", title=f"onset spread: {ch['model']} model chosen by BIC")
     a2.legend(fontsize=7)
-    return _save(fig, out / "fig7_onset_distribution.png")
-
-
-def _save(fig, path: Path) -> Path:
-    if fig.get_layout_engine() is None:
-        fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return path
+    return save_figure(fig, out / "fig7_onset_distribution.png")

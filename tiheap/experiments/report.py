@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -10,26 +9,13 @@ from typing import Any
 from ..output.files import atomic_write
 from ..output.jsonio import to_jsonable, write_json
 from .analyze import DEFINITIONS
-
-
-def _ok(x: Any) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def fmt(x: Any, err: Any = None, digits: int = 3) -> str:
-    """`x +- err` to `digits` significant digits; 'n/a' where undefined."""
-    if not _ok(x):
-        return "n/a"
-    s = f"{x:.{digits}g}"
-    return s + (f" +- {err:.2g}" if _ok(err) else "")
+from .text import fit_line, fmt
 
 
 def _line(lf: dict | None, x: str) -> str:
     if not lf:
         return "n/a (fewer than two gammas with a value)"
-    slope = fmt(lf["slope"], lf["slope_err"])
-    icpt = fmt(lf["intercept"], lf["intercept_err"])
-    return f"({slope}) {x} + ({icpt}), R^2 = {fmt(lf['r2'])}, {lf['n']} gammas"
+    return fit_line(lf, x)
 
 
 def _chi2(w: dict | None) -> str:
