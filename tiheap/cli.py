@@ -7,6 +7,7 @@ output directory that exists) is one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import errno
 import sys
 from pathlib import Path
 
@@ -34,6 +35,11 @@ SUBCOMMANDS = ("run", "resume", "bench", "reproduce", "sweep", "verify", "analyz
 _PARAM_FLAGS = ["L", "gamma", "nbar", "delta", "shakes", "seed", "xi", "nu", "eta", "cutoff",
                 "theta_c", "n0sq", "n1sq", "dt", "avalanche_dt", "max_sweeps",
                 "max_flight_time"]
+
+
+#: OSErrors that only a write gives (a full disk, a quota, a read-only file system).
+_WRITE_ERRNOS = frozenset(getattr(errno, n) for n in ("ENOSPC", "EDQUOT", "EROFS", "EFBIG")
+                          if hasattr(errno, n))
 
 
 class _Parser(argparse.ArgumentParser):
@@ -104,7 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--quiet", action="store_true", default=None,
                    help="no progress bar and no summary")
     g.add_argument("--resume", type=Path, default=None, metavar="DIR",
-                   help="continue the run in DIR from its checkpoint (same as `resume DIR`)")
+                   help="continue the run in DIR from its checkpoint (same as `resume DIR`); "
+                   "--shakes, --arch, --threads, --checkpoint-every and --quiet are applied, "
+                   "any other flag (or --config value) that differs from the run's is refused")
 
     res = sub.add_parser("resume", help="continue a checkpointed run",
                          formatter_class=argparse.ArgumentDefaultsHelpFormatter,
@@ -280,6 +288,38 @@ def _params_and_options(args: argparse.Namespace):
     return params, opts
 
 
+def _resume_request(args: argparse.Namespace) -> tuple[dict, dict]:
+    """What `run --resume DIR` was given: (the options a resume applies:
+    shakes, arch, threads, quiet, checkpoint_every; everything else, which a
+    resume keeps and `resume_job` refuses where it differs from the run)."""
+    model, run = ({}, {})
+    if args.config is not None:
+        model, run = load_config(args.config)
+    for name in [*_PARAM_FLAGS, *OPTION_DEFAULTS]:
+        if getattr(args, name) is not None:
+            model[name] = getattr(args, name)
+    if args.grain_diameter is not None:
+        if args.xi is not None:
+            raise UserError("give either --xi or --grain-diameter, not both")
+        model["xi"] = xi_from_grain_diameter(args.grain_diameter)
+    for key in ("arch", "threads", "out", "frame_every", "movie", "quiet", "checkpoint_every"):
+        if getattr(args, key) is not None:
+            run[key] = getattr(args, key)
+    applied = {k: run.pop(k) for k in ("arch", "threads", "quiet", "checkpoint_every")
+               if k in run}
+    if "shakes" in model:
+        applied["shakes"] = model.pop("shakes")
+    for key, v in applied.items():  # as a fresh run checks them (config values unvalidated)
+        if key == "arch" and not isinstance(v, str):
+            raise UserError(f"arch must be an arch name, got {v!r}"[:200])
+        if key == "quiet" and not isinstance(v, bool):
+            raise UserError(f"quiet must be true or false, got {v!r}"[:200])
+        if key in ("threads", "checkpoint_every", "shakes") and (
+                isinstance(v, bool) or not isinstance(v, int) or v < 1):
+            raise UserError(f"{key} must be a positive integer, got {v!r}"[:200])
+    return applied, {**model, **run}
+
+
 def _previous_run_options(directory: Path) -> dict:
     try:
         return load_config(Path(directory) / "params.toml")[1]
@@ -357,11 +397,19 @@ def main(argv: list[str] | None = None) -> int:
             result = run_job(params, opts)
         else:
             directory = args.dir if args.command == "resume" else args.resume
+            if args.command == "resume":  # its every flag is one a resume applies
+                applied, fixed = ({k: getattr(args, k) for k in ("arch", "threads", "shakes")
+                                   if getattr(args, k) is not None}, {})
+                applied["quiet"] = bool(args.quiet)
+            else:
+                applied, fixed = _resume_request(args)
             prev = _previous_run_options(directory)
-            opts = RunOptions(arch=args.arch or prev.get("arch_used", "cpu"),
-                              threads=args.threads, quiet=bool(args.quiet))
-            result = resume_job(directory, opts, shakes=args.shakes,
-                                checkpoint=getattr(args, "checkpoint", None))
+            opts = RunOptions(arch=applied.get("arch") or prev.get("arch_used", "cpu"),
+                              threads=applied.get("threads"),
+                              quiet=bool(applied.get("quiet", False)),
+                              checkpoint_every=applied.get("checkpoint_every"))
+            result = resume_job(directory, opts, shakes=applied.get("shakes"),
+                                checkpoint=getattr(args, "checkpoint", None), fixed=fixed)
         if not opts.quiet:
             print(result.summary())
         return 0
@@ -372,8 +420,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tiheap: stopped: {e}", file=sys.stderr)
         return 3
     except OSError as e:  # a full disk, a vanished directory: the machine's, not a bug
+        # Reads of a run's files say "cannot read" themselves (DataError); what is
+        # left is a write, unless its errno says otherwise.
         where = f" ({e.filename})" if e.filename else ""
-        print(f"tiheap: error: cannot write outputs{where}: {e.strerror or e}", file=sys.stderr)
+        what = ("cannot write outputs" if e.errno in _WRITE_ERRNOS or e.errno is None
+                else "file system error")
+        print(f"tiheap: error: {what}{where}: {e.strerror or e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("tiheap: interrupted; outputs written so far are kept", file=sys.stderr)

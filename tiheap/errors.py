@@ -13,6 +13,17 @@ class ParameterError(UserError, ValueError):
     """A run parameter that is out of range, of the wrong type, or unknown."""
 
 
+class DataError(UserError, ValueError):
+    """A file tiheap reads back (a run's series.csv, timing.csv, a checkpoint
+    against its series) that is damaged, does not fit the run, or cannot be
+    read; the message names the file (and the line, where there is one)."""
+
+
+def read_failure(path, e: OSError) -> DataError:
+    """The one-line `DataError` for an OSError met while reading `path`."""
+    return DataError(f"cannot read {path}: {e.strerror or e}")
+
+
 class BackendError(UserError, RuntimeError):
     """The requested Taichi arch cannot run on this machine."""
 

@@ -12,6 +12,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from . import backend
 from .errors import SimulationGuardError, UserError
@@ -98,19 +99,30 @@ def run_job(params: Params, opts: RunOptions) -> RunResult:
     return _drive(sim, out, opts, arch, every, t0, resume_at=None)
 
 
+#: What a resume may change: where to stop, the machine, the checkpoint
+#: interval, and the progress bar; nothing that changes the run's results.
+RESUME_CAN_CHANGE = ("shakes", "arch", "threads", "checkpoint_every", "quiet")
+
+
 def resume_job(out: Path, opts: RunOptions, shakes: int | None = None,
-               checkpoint: Path | None = None) -> RunResult:
+               checkpoint: Path | None = None, fixed: dict[str, Any] | None = None
+               ) -> RunResult:
     """Continue the run in `out` from its current (or a given) checkpoint.
 
     The series, timing and snapshots written after that checkpoint are cut
     back first; the continued run is bit-identical to one never interrupted
-    (same arch; any CPU thread count).
+    (same arch; any CPU thread count). `fixed`: values the caller was given
+    for what a resume keeps (model parameters by name, and the run options
+    out, frame_every and movie); one that differs from the run's own is a
+    UserError, raised before anything is written.
     """
     out = Path(out)
     if not (out / "params.toml").is_file():
         raise UserError(f"{out} is not a tiheap run directory (no params.toml)")
     model, run = load_config(out / "params.toml")
     params = Params.from_dict(model)
+    if fixed:
+        _refuse_changes(out, params, run, fixed)
     ck = ckpt.load(checkpoint) if checkpoint else ckpt.load_current(out / "checkpoints")
     if ck.params.replace(shakes=params.shakes) != params:  # K only says where to stop
         new, old = params.to_dict(full=True), ck.params.to_dict(full=True)
@@ -125,6 +137,8 @@ def resume_job(out: Path, opts: RunOptions, shakes: int | None = None,
     if [r["k"] for r in rows] != list(range(ck.k + 1)):
         raise ckpt.CheckpointError(f"series.csv in {out} lacks rows up to the checkpoint "
                                    f"at shake {ck.k}")
+    if (out / "timing.csv").exists():
+        read_series(out / "timing.csv")  # damaged: refused now, before anything is written
     opts.movie = str(run.get("movie", opts.movie))
     opts.checkpoint_every = opts.checkpoint_every or int(run.get("checkpoint_every", 0)) or None
     every = int(run.get("frame_every") or auto_frame_every(params.shakes))
@@ -141,6 +155,27 @@ def resume_job(out: Path, opts: RunOptions, shakes: int | None = None,
         "checkpoint_every": opts.checkpoint_every, "observe_every": sim.observe_every,
         "resumed_from": ck.k})
     return _drive(sim, out, opts, arch, every, t0, resume_at=ck.k)
+
+
+def _refuse_changes(out: Path, params: Params, run: dict[str, Any],
+                    fixed: dict[str, Any]) -> None:
+    """UserError, one line, naming every value in `fixed` that is not the run's."""
+    model = {k: v for k, v in fixed.items() if k not in ("out", "frame_every", "movie")}
+    asked = Params.from_dict({**params.to_dict(full=True), **model}) if model else params
+    diff = [f"{k} {getattr(asked, k)!r} (the run has {getattr(params, k)!r})"
+            for k in model if k != "shakes" and getattr(asked, k) != getattr(params, k)]
+    if "out" in fixed and not isinstance(fixed["out"], str | Path):
+        raise UserError(f"out must be a directory path, got {fixed['out']!r}"[:200])
+    if "out" in fixed and Path(fixed["out"]).resolve() != out.resolve():
+        diff.append(f"out {str(fixed['out'])!r} (the run is in {str(out)!r})")
+    for key, default in (("frame_every", None), ("movie", "gif")):
+        have = run.get(key, default)
+        if key in fixed and fixed[key] != have:
+            diff.append(f"{key} {fixed[key]!r} (the run has {have!r})")
+    if diff:
+        raise UserError(f"a resumed run keeps its parameters and outputs, but was given "
+                        f"{'; '.join(diff)}; a resume can change only "
+                        f"{', '.join(RESUME_CAN_CHANGE)} (start a new run for the others)")
 
 
 def _check_movie(movie: str) -> None:

@@ -8,8 +8,11 @@ reader, and analysis code can use it on any machine.
 from __future__ import annotations
 
 import csv
+import io
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+from .errors import DataError, read_failure
 
 
 @dataclass(frozen=True)
@@ -68,8 +71,15 @@ INT_COLUMNS = frozenset(c for c, f in ShakeRecord.__dataclass_fields__.items()
 
 
 def parse_value(column: str, text: str | int | float) -> int | float:
-    """One series.csv cell as the type its column holds."""
+    """One series.csv cell as the type its column holds (ValueError if it is not)."""
     return int(text) if column in INT_COLUMNS else float(text)
+
+
+def damaged_cell(path: str | Path, line: int, column: str, text: str) -> DataError:
+    """The one-line error for a cell of a run's CSV file that does not parse."""
+    what = "an integer" if column in INT_COLUMNS else "a number"
+    return DataError(f"{path} line {line}: {column} is {text[:40]!r}, not {what}; "
+                     f"the file is damaged")
 
 
 def record_from_row(row: dict[str, str | int | float], wall_s: float = 0.0) -> ShakeRecord:
@@ -84,14 +94,39 @@ def read_series(path: str | Path) -> tuple[list[str], list[dict[str, int | float
     """(header, rows) of a series.csv (or timing.csv), each row a dict of typed values.
 
     The one parser of a run's CSV files. Rows cut short (an interrupted run's last
-    line) and blank lines are left out; a column this tiheap does not know
-    is read as a float. An empty file gives ([], []).
+    line, or a last line without its newline) and blank lines are left out; a
+    column this tiheap does not know is read as a float. An empty file gives
+    ([], []). A file that cannot be read, or a whole row with a cell that does
+    not parse, is a `DataError` naming the file (and the line).
     """
-    with Path(path).open(newline="") as f:
-        lines = list(csv.reader(f))
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as e:
+        raise read_failure(path, e) from None
+    except UnicodeDecodeError:
+        raise DataError(f"{path} is not UTF-8 text; the file is damaged") from None
+    try:
+        reader = csv.reader(io.StringIO(text, newline=""))
+        lines = [(reader.line_num, r) for r in reader]
+    except csv.Error as e:
+        raise DataError(f"{path} line {reader.line_num}: {e}; the file is damaged") from None
     if not lines:
         return [], []
-    header, body = lines[0], lines[1:]
-    rows = [{c: parse_value(c, v) for c, v in zip(header, r, strict=True)}
-            for r in body if len(r) == len(header) and all(r)]
+    header, body = lines[0][1], lines[1:]
+    cut = not text.endswith(("\n", "\r"))  # the last line was cut short
+    rows = []
+    for i, (line, r) in enumerate(body):
+        if len(r) != len(header) or not all(r):
+            continue
+        row = {}
+        for c, v in zip(header, r, strict=True):
+            try:
+                row[c] = parse_value(c, v)
+            except ValueError:
+                if cut and i == len(body) - 1:
+                    break  # the last line, cut short inside a number
+                raise damaged_cell(path, line, c, v) from None
+        else:
+            rows.append(row)
     return header, rows

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import backend
 from .callbacks import Callback
-from .errors import SimulationGuardError
+from .errors import DataError, SimulationGuardError
 from .kernels.args import KernelArgs
 from .params import N_SITE_MAX, QUANTA_PER_GRAIN, Params
 from .records import ShakeRecord, default_observe_every
@@ -386,7 +386,9 @@ class Simulation(PooledLattices):
         records of shakes 0..k. The random stream needs nothing else: every
         draw is a hash of (seed, shake, site, bounce, packet)."""
         if len(records) != k + 1 or [r.k for r in records] != list(range(k + 1)):
-            raise ValueError(f"restore needs the records of shakes 0..{k}")
+            raise DataError(f"restore needs the records of shakes 0..{k}, got "
+                            f"{len(records)} records; the run's series does not reach its "
+                            f"checkpoint")
         from .kernels import observe  # Taichi (module docstring)
 
         self.state.set_nq(nq)
@@ -397,7 +399,10 @@ class Simulation(PooledLattices):
         observe.save_previous(self.state)
         self._good_k = k
         if self.mass0 != round(records[0].mass * QUANTA_PER_GRAIN):
-            raise ValueError("restored density does not have the mass of the run's initial layer")
+            raise DataError(f"the checkpoint's density has a mass of "
+                            f"{self.mass0 / QUANTA_PER_GRAIN:.6g} grains, the series' initial "
+                            f"layer {records[0].mass:.6g}: they are not of one run (series.csv "
+                            f"or the checkpoint was changed)")
 
     def last_good_state(self) -> tuple[int, np.ndarray]:
         """(k, density quanta) after the last shake that passed every guard."""
