@@ -12,6 +12,7 @@ has done as it goes (`progress.TaskReporter`; nothing outside a Dask worker).
 
 from __future__ import annotations
 
+import logging
 import os
 import threading
 import time
@@ -29,6 +30,8 @@ from ..records import SERIES_COLUMNS, default_observe_every
 from ..schedules import AtShakes, Schedule
 from ..simulation import Simulation
 from . import store
+
+logger = logging.getLogger("tiheap.sweep")
 
 
 class _Snapshots(Callback):
@@ -112,14 +115,20 @@ def run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[int
     `runs` are dicts with params, run_id and coords; the runs must differ only
     in seed, gamma, nbar and delta. Returns one outcome per run: its summary,
     or ``{"run_id", "error", "traceback"}`` when it failed. When the batch as a
-    whole fails (a guard tripped in one replica), every run is done again on
-    its own, so the good ones still land and the bad one reports its own error.
+    whole fails (a guard tripped in one replica), its error is logged as a
+    warning (logger "tiheap.sweep", with its traceback) and every run is done
+    again on its own, so the good ones still land and the bad one reports its
+    own error; each outcome then also holds the batch's error as
+    ``"batch_error"``.
     """
     with _TAICHI_LOCK:
         try:
             return _run_batch(runs, store_path, snapshot_ks, arch, threads, report)
-        except Exception:  # noqa: BLE001 - each run is retried alone below
-            pass
+        except Exception as e:  # noqa: BLE001 - reported here, then each run is retried alone
+            cause = _one_line(e)
+            logger.warning("tiheap sweep: a batch of %d runs (%s ...) failed (%s); running "
+                           "each alone", len(runs), runs[0]["run_id"] if runs else "-", cause,
+                           exc_info=True)
         outcomes = []
         for i, run in enumerate(runs):
             base = i * int(run["params"]["shakes"])  # the runs of a batch share `shakes`
@@ -127,10 +136,14 @@ def run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[int
                 outcomes.append(_run_one(run["params"], run["run_id"], store_path, snapshot_ks,
                                          arch, threads, run.get("coords"), report, base))
             except Exception as e:  # noqa: BLE001 - reported per run to the driver
-                outcomes.append({"run_id": run["run_id"],
-                                 "error": f"{type(e).__name__}: {' '.join(str(e).split())}",
+                outcomes.append({"run_id": run["run_id"], "error": _one_line(e),
                                  "traceback": traceback.format_exc()})
+            outcomes[-1]["batch_error"] = cause  # why it ran alone, for the driver's record
         return outcomes
+
+
+def _one_line(e: BaseException) -> str:
+    return f"{type(e).__name__}: {' '.join(str(e).split())}"
 
 
 def _run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[int],
