@@ -52,7 +52,6 @@ The machine's bandwidth is measured in the same run as a NumPy copy of a
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import statistics
@@ -364,6 +363,8 @@ def thread_scaling(threads: list[int], Ls: list[int], shakes: int, repeats: int,
     import subprocess
     import tempfile
 
+    from .output import jsonio
+
     per: dict[int, dict] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for t in threads:
@@ -385,7 +386,7 @@ def thread_scaling(threads: list[int], Ls: list[int], shakes: int, repeats: int,
                     print(line, end="", file=out, flush=True)
             if proc.returncode != 0:
                 raise RuntimeError(f"bench with --threads {t} failed:\n{''.join(lines[-20:])}")
-            per[t] = json.loads(js.read_text())
+            per[t] = jsonio.loads(js.read_text())  # strict, as it was written
     base = threads[0]
     rows = []
 

@@ -3,8 +3,9 @@
 Other tools (jq, JavaScript, most JSON parsers) reject NaN and Infinity, so
 `to_jsonable` turns every non-finite float into None, dataclasses into
 dicts, tuples into lists and NumPy values into Python ones, and
-`write_json` writes with `allow_nan=False` (a value that slipped through is
-an error, not a silent NaN), atomically.
+`dumps` and `write_json` write with `allow_nan=False` (a value that slipped
+through is an error, not a silent NaN), `write_json` atomically; `loads`
+reads JSON the same strict way (NaN or Infinity in the text is an error).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 
 from .files import atomic_write
 
-__all__ = ["to_jsonable", "write_json"]
+__all__ = ["dumps", "loads", "to_jsonable", "write_json"]
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -41,10 +42,23 @@ def to_jsonable(obj: Any) -> Any:
     return obj
 
 
+def dumps(obj: Any, indent: int | None = 1, **kw: Any) -> str:
+    """`obj` as strict JSON text: non-finite numbers are null (`to_jsonable`)."""
+    return json.dumps(to_jsonable(obj), indent=indent, allow_nan=False, **kw)
+
+
+def _refuse_constant(name: str) -> Any:
+    raise ValueError(f"not strict JSON: {name}")
+
+
+def loads(text: str | bytes) -> Any:
+    """Parse JSON text, refusing NaN, Infinity and -Infinity (ValueError)."""
+    return json.loads(text, parse_constant=_refuse_constant)
+
+
 def write_json(obj: Any, path: str | Path, indent: int | None = 1) -> Path:
     """Write `obj` as strict JSON (see the module docstring); returns the path."""
     path = Path(path)
     if path.parent != Path(""):
         path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(to_jsonable(obj), indent=indent, allow_nan=False)
-    return atomic_write(path, (text + "\n").encode())
+    return atomic_write(path, (dumps(obj, indent=indent) + "\n").encode())
