@@ -4,8 +4,9 @@ The fit is `tiheap.analysis.growth.fit_growth(k, V)` (what `analyze` reports
 for a run directory): the early level up to the onset k0, the fast growth
 V ~ k^z up to k1, then the slower crossover and the saturation from ks when
 the fit has them, each break marked.
-matplotlib is optional (the extra ``plots``): without it `write_run_plot`
-draws nothing and says so in one line. Drawn on a bare `Figure` (Agg), so no
+matplotlib is a base dependency; an environment without it (installed
+with --no-deps, say) still runs: `write_run_plot` then draws nothing and
+says so in one line. Drawn on a bare `Figure` (Agg), so no
 pyplot state and no display are involved.
 """
 
