@@ -29,6 +29,7 @@ import pytest
 from tiheap import cli
 from tiheap.errors import UserError
 from tiheap.experiments.analyze import analyze
+from tiheap.params import Params
 from tiheap.sweep import open_sweep, run_sweep
 from tiheap.sweep import store as st
 from tiheap.sweep.dataset import DamagedRunWarning
@@ -39,14 +40,15 @@ K = 6
 
 
 def fake_data(seed: int, L: int = 8) -> st.RunData:
+    """The results of run `seed` of `fake_store` (its parameters: the run id's hash)."""
     rng = np.random.default_rng(seed)
     V = 1.0 + np.cumsum(rng.random(K + 1))
     series = {"k": np.arange(K + 1), "V": V, "mass": np.full(K + 1, 64.0),
               "wall_s": rng.random(K + 1)}
     snaps = rng.random((2, L, L)).astype(np.float32)
     return st.RunData(series=series, snapshots=snaps, snapshot_k=np.array([0, K]),
-                      attrs={"params": {"seed": seed}, "coords": {"seed": seed},
-                             "wall_s": 0.1})
+                      attrs={"params": Params(L=L, shakes=K, seed=seed).to_dict(),
+                             "coords": {"seed": seed}, "wall_s": 0.1})
 
 
 def fake_store(tmp_path: Path, seeds: int = 3) -> tuple[Path, list[str]]:
@@ -57,6 +59,7 @@ def fake_store(tmp_path: Path, seeds: int = 3) -> tuple[Path, list[str]]:
     st.init_store(path, spec.to_dict(), spec.axes, spec.base_params,
                   {r.run_id: r.coords for r in runs})
     for i, r in enumerate(runs):
+        assert r.params == Params(L=8, shakes=K, seed=i)
         st.write_run(path, r.run_id, fake_data(i))
     return path, [r.run_id for r in runs]
 
@@ -205,6 +208,247 @@ def test_verify_bad_path_is_one_line_exit_2(tmp_path: Path, capsys, make, needle
     assert cli.main(["verify", str(make(tmp_path))]) == 2
     err = capsys.readouterr().err
     assert err.startswith("tiheap: error: ") and needle in err and err.count("\n") == 1
+
+
+# ---- issue 19: snapshots by checksum, byte order, stray files, the root, strict JSON --
+
+
+def flip_bit_in_snapshot(g: Path, frame: int = 1) -> None:
+    """Like flip_bit_in_chunk, in the chunk of one snapshot (a raw zstd block: it
+    still decodes, to other densities; its size does not change)."""
+    f = g / "snapshots" / "c" / str(frame) / "0" / "0"
+    b = bytearray(f.read_bytes())
+    b[-1] ^= 0x40
+    f.write_bytes(bytes(b))
+
+
+def test_a_bit_flip_in_a_snapshot_is_caught_by_every_reader(tmp_path: Path) -> None:
+    import zarr
+
+    from tiheap.sweep.dataset import sweep_snapshot_grid
+
+    store, ids = fake_store(tmp_path)
+    bad = ids[1]
+    want = fake_data(1).snapshots
+    flip_bit_in_snapshot(store / bad)
+    raw = zarr.open_group(str(store / bad), mode="r")["snapshots"][1]
+    assert raw.shape == want[1].shape and not np.array_equal(raw, want[1])
+    assert st.check_run(store, bad) == (st.COMPLETE, "")  # sizes alone cannot see it
+    status, reason = st.check_run(store, bad, full=True)
+    assert status == st.DAMAGED and "snapshots: checksum mismatch" in reason
+    assert "snapshot 1" in reason and "\n" not in reason
+
+    def one_line_damage(read) -> None:
+        with pytest.raises(UserError, match=f"run {bad} is damaged in .*: snapshots: checksum "
+                           f"mismatch in snapshot 1 ") as e:
+            read()
+        assert len(str(e.value).splitlines()) == 1
+
+    # read_run: every snapshot is checked as it is read (the intact one reads).
+    snaps = st.read_run(store, bad)["snapshots"]
+    np.testing.assert_array_equal(snaps[0], want[0])
+    np.testing.assert_array_equal(snaps[:1, 2:4], want[:1, 2:4])
+    one_line_damage(lambda: snaps[1])
+    one_line_damage(lambda: snaps[:, 0, 0])
+    one_line_damage(lambda: np.asarray(snaps))
+    # open_sweep's lazy snapshots: intact runs read, the damaged one raises.
+    ds = open_sweep(store)
+    np.testing.assert_array_equal(ds["snapshots"].isel(seed=0).values, fake_data(0).snapshots)
+    np.testing.assert_array_equal(ds["snapshots"].isel(seed=1, snap=0).values, want[0])
+    one_line_damage(lambda: ds["snapshots"].values)
+    # The movie's reader, snapshot by snapshot.
+    runs = sweep_snapshot_grid(store)[3]
+    np.testing.assert_array_equal(runs[1].snapshot(0), want[0])
+    one_line_damage(lambda: runs[1].snapshot(1))
+
+
+def test_a_store_without_snapshot_checksums_still_verifies(tmp_path: Path, capsys) -> None:
+    """Stores written before per-snapshot checksums: intact (with a note), and
+    readers then check all of a run's snapshots at once against the array's
+    checksum."""
+    store, ids = fake_store(tmp_path)
+    for rid in ids:
+        f = store / rid / "zarr.json"
+        meta = json.loads(f.read_text())
+        del meta["attributes"]["manifest"]["arrays"]["snapshots"]["frames_sha256"]
+        f.write_text(json.dumps(meta))
+    assert cli.main(["verify", str(store)]) == 0
+    out = capsys.readouterr().out
+    assert "3 intact, 0 damaged" in out
+    assert "note: 3 runs have one checksum for all their snapshots" in out
+    np.testing.assert_array_equal(st.read_run(store, ids[0])["snapshots"][1],
+                                  fake_data(0).snapshots[1])
+    flip_bit_in_snapshot(store / ids[1])
+    assert st.check_run(store, ids[1], full=True)[0] == st.DAMAGED
+    snaps = st.read_run(store, ids[1])["snapshots"]
+    with pytest.raises(UserError, match="snapshots: checksum mismatch"):
+        snaps[0]  # not the flipped one: the whole array's checksum fails
+
+
+@pytest.mark.parametrize("dtype", ["f8", "f4", "i8", "i4", "u2", "c16",
+                                   [("a", "i4"), ("b", "f8")]])
+def test_hashes_are_of_little_endian_bytes(dtype) -> None:
+    from tiheap.sweep import integrity
+
+    rng = np.random.default_rng(3)
+    values = (rng.random(12) * 1000).astype("f8")
+    little = np.dtype(dtype).newbyteorder("<")
+    a = np.zeros(12, little)
+    if a.dtype.names:
+        a["a"], a["b"] = values.astype("i4"), values
+    else:
+        a[...] = values.astype(little)
+    want = integrity.hashlib.sha256(a.tobytes()).hexdigest()
+    for order in ("<", ">", "="):
+        b = a.astype(a.dtype.newbyteorder(order))
+        assert integrity.values_sha256(b) == want, order
+        assert integrity.values_sha256(b.reshape(3, 4).T.copy().T) == want, order
+
+
+def test_files_that_are_not_zarrs_are_ignored_with_a_note(tmp_path: Path, capsys) -> None:
+    from tiheap.sweep import integrity
+
+    store, ids = fake_store(tmp_path)
+    g = store / ids[0]
+    (g / ".DS_Store").write_bytes(b"\0\0\0\1Bud1")
+    (g / "V" / ".DS_Store").write_bytes(b"\0\0\0\1Bud1")
+    (g / "snapshots" / "c" / "._0").write_bytes(b"\0\5\26\7")  # AppleDouble
+    (g / "V" / "Thumbs.db").write_bytes(b"x")
+    assert st.check_run(store, ids[0]) == (st.COMPLETE, "")
+    assert st.check_run(store, ids[0], full=True) == (st.COMPLETE, "")
+    notes: list[str] = []
+    assert integrity.check_group(g, full=True, notes=notes) == []
+    assert len(notes) == 1 and "ignored 4 files that are not zarr's" in notes[0]
+    assert ".DS_Store" in notes[0]
+    assert cli.main(["verify", str(store)]) == 0
+    out = capsys.readouterr().out
+    assert "3 intact, 0 damaged" in out
+    assert f"note: {ids[0]}: ignored 4 files that are not zarr's" in out
+    assert open_sweep(store)["complete"].values.all()
+    # A chunk file the manifest does not list is still damage.
+    shutil.copy(g / "V" / "c" / "0", g / "V" / "c" / "1")
+    status, reason = st.check_run(store, ids[0])
+    assert status == st.DAMAGED and "V: unexpected file c/1" in reason
+
+
+def _extend(store: Path, seeds: int) -> None:
+    spec = parse_spec({"base": {"L": 8, "shakes": K}, "axes": {"seeds": seeds},
+                       "snapshots": {"at": [0, K]}})
+    st.init_store(store, spec.to_dict(), spec.axes, spec.base_params,
+                  {r.run_id: r.coords for r in spec.runs()})
+
+
+def test_the_root_is_written_whole_synced_and_never_seen_half(tmp_path: Path,
+                                                              monkeypatch) -> None:
+    import threading
+
+    store, ids = fake_store(tmp_path)
+    root = store / "zarr.json"
+    events: list[tuple] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd: int) -> None:
+        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
+        real_fsync(fd)
+
+    def replace(a, b) -> None:
+        events.append(("replace", os.fspath(a), os.fspath(b)))
+        real_replace(a, b)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    _extend(store, 4)  # the root now lists 4 runs: rewritten
+    (i, (_, tmp, dest)), = [(i, e) for i, e in enumerate(events) if e[0] == "replace"]
+    assert dest == str(root) and Path(tmp).parent == store and tmp != dest
+    assert ("fsync", tmp) in events[:i]  # its bytes reach the disk before it is the root
+    assert ("fsync", str(store)) in events[i:]  # and then the rename
+    assert len(st.read_sweep_attrs(store)["runs"]) == 4
+    assert sorted(p.name for p in store.iterdir() if p.is_file()) == ["zarr.json"]
+    monkeypatch.setattr(os, "fsync", real_fsync)
+    monkeypatch.setattr(os, "replace", real_replace)
+
+    # A reader beside a driver that keeps rewriting the root never sees a bad one.
+    stop, seen, bad = threading.Event(), [0], []
+
+    def reader() -> None:
+        while not stop.is_set():
+            try:
+                json.loads(root.read_bytes())["attributes"][st.SPEC_ATTR]["runs"]
+            except (ValueError, KeyError, OSError) as e:
+                bad.append(repr(e))
+            seen[0] += 1
+
+    t = threading.Thread(target=reader)
+    t.start()
+    try:
+        for n in range(5, 45):
+            _extend(store, n)
+    finally:
+        stop.set()
+        t.join()
+    assert not bad and seen[0] > 0, bad[:3]
+    # A write cut short (here: the rename refused) leaves the old root, and no debris.
+    before = root.read_bytes()
+
+    def refuse(a, b) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", refuse)
+    with pytest.raises(UserError, match="cannot write store .*No space left"):
+        _extend(store, 50)
+    assert root.read_bytes() == before
+    assert sorted(p.name for p in store.iterdir() if p.is_file()) == ["zarr.json"]
+
+
+@pytest.mark.parametrize("breakit, needle", [
+    (lambda a: a.pop("axes"), "'axes' is missing"),
+    (lambda a: a.__setitem__("runs", [1, 2]), "'runs' is not a mapping"),
+    (lambda a: a.pop("base_params"), "'base_params' is missing"),
+    (lambda a: a.__setitem__("spec", None), "'spec' is not a mapping"),
+    (lambda a: a["axes"].__setitem__("seed", 3), "axis 'seed' is not a list"),
+    (lambda a: a["runs"].__setitem__(next(iter(a["runs"])), "x"), "the coordinates of run"),
+])
+def test_a_broken_root_attribute_is_one_line(tmp_path: Path, capsys, breakit, needle) -> None:
+    store, ids = fake_store(tmp_path)
+    root = store / "zarr.json"
+    meta = json.loads(root.read_text())
+    breakit(meta["attributes"][st.SPEC_ATTR])
+    root.write_text(json.dumps(meta))
+    for call in (lambda: open_sweep(store), lambda: _extend(store, 3),
+                 lambda: st.read_sweep_attrs(store)):
+        with pytest.raises(UserError, match=f"{st.SPEC_ATTR} attribute is damaged: {needle}") \
+                as e:
+            call()
+        assert len(str(e.value).splitlines()) == 1
+    assert cli.main(["verify", str(store)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tiheap: error: ") and needle in err and err.count("\n") == 1
+
+
+def test_the_store_writes_strict_json(tmp_path: Path) -> None:
+    """NaN and infinity become null: every zarr.json parses with a parser that
+    refuses them (as jq, JavaScript and most others do)."""
+    import math
+
+    def strict(text: str) -> dict:
+        def refuse(name: str):
+            raise ValueError(f"not strict JSON: {name}")
+        return json.loads(text, parse_constant=refuse)
+
+    spec = parse_spec({"base": {"L": 8, "shakes": K}, "axes": {"seeds": 1}})
+    store = tmp_path / "s.zarr"
+    (run,) = spec.runs()
+    st.init_store(store, {**spec.to_dict(), "note": math.nan}, spec.axes, spec.base_params,
+                  {run.run_id: {**run.coords, "weight": math.inf}})
+    data = fake_data(0)
+    data.attrs.update(wall_s=math.nan, extra=[1.0, -math.inf, {"x": math.nan}])
+    assert st.write_run(store, run.run_id, data) == "written"
+    for f in store.rglob("zarr.json"):
+        strict(f.read_text())
+    attrs = st.read_run(store, run.run_id)["attrs"]
+    assert attrs["wall_s"] is None and attrs["extra"] == [1.0, None, {"x": None}]
+    assert st.read_sweep_attrs(store)["spec"]["note"] is None
+    assert st.check_run(store, run.run_id, full=True) == (st.COMPLETE, "")
 
 
 # ---- the lock --------------------------------------------------------------------

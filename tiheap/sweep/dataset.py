@@ -48,8 +48,9 @@ def open_sweep(path: str | Path) -> xr.Dataset:
     ``run_id`` and ``damage`` are over (axes...); a run whose group fails its
     manifest check, or whose series fail their checksums, is read as missing,
     with one `DamagedRunWarning` naming it and ``damage`` saying what is
-    wrong; ``snapshots`` (lazy, dask; checked by size, not checksum) is over
-    (axes..., snap, x, y) with ``snapshot_k``. ``attrs`` hold the base
+    wrong; ``snapshots`` (lazy, dask; each snapshot checked against its
+    checksum as it is read: a damaged one raises `store.RunNotComplete`, one
+    line) is over (axes..., snap, x, y) with ``snapshot_k``. ``attrs`` hold the base
     parameters, ``sweep_axes`` and the spec (JSON). Run directory: dims (k,),
     attrs are its parameters and provenance.
     """
@@ -130,7 +131,7 @@ def _open_store(path: Path) -> xr.Dataset:
     for rid, coords in meta["runs"].items():
         try:
             cell = tuple(index[d][coords[d]] for d in dims)
-        except KeyError:
+        except (KeyError, TypeError):
             continue  # a run of coordinates the axes no longer list
         run_ids[cell] = rid
         cells[cell] = rid
@@ -222,8 +223,10 @@ def _snapshot_vars(loaded: dict[tuple, dict], shape: tuple, dims: list[str],
         if run is None:
             blocks.append(da.full((n_snap, *side), np.nan, dtype=np.float32, chunks=chunks))
             continue
-        # An explicit name spares dask hashing every zarr array (~1.5 ms each).
-        a = da.from_zarr(run["snapshots"], name=f"tiheap-snapshots-{tag}-{run['run_id']}")
+        # An explicit name spares dask hashing every array (~1.5 ms each); one
+        # chunk per snapshot, as stored, each checked as it is read.
+        a = da.from_array(run["snapshots"], chunks=chunks, name=f"tiheap-snapshots-{tag}-"
+                          f"{run['run_id']}", meta=np.empty((0, 0, 0), np.float32))
         if a.shape[0] < n_snap:
             pad = da.full((n_snap - a.shape[0], *side), np.nan, dtype=np.float32,
                           chunks=chunks)
@@ -253,7 +256,7 @@ class SnapshotRun:
     name: str
     coords: dict[str, Any]
     k: np.ndarray
-    arrays: Any = None  # zarr array (n_snap, L, L)
+    arrays: Any = None  # store.CheckedSnapshots (n_snap, L, L): checked as read
     files: Sequence[Path] | None = None
     side: int = 0
 

@@ -26,10 +26,15 @@ Why it is written this way:
   disk, and only then renames the group into the store. A rename is atomic,
   so the store never shows a half-written run, even to a reader while the
   sweep runs, and a task that was killed leaves only staging debris.
-- "Complete" means the manifest is there and matches (`check_run`). A group
-  that does not (damaged afterwards by a disk, a copy, a hand; or left by an
+- "Complete" means the manifest is there and matches (`check_run`), and the
+  group is the run its name says (run_id and parameter hash). A group that
+  does not (damaged afterwards by a disk, a copy, a hand; or left by an
   older tool) is set aside into the ``.damaged`` folder and redone; nothing
   is deleted.
+- The root zarr.json (written by the driver only) is replaced whole: written
+  under a unique temporary name beside it, synced, renamed over it, so a
+  reader never sees half of it, even after a crash.
+- JSON is strict: NaN and infinity are written as null.
 - Series are buffered by the task and written once (appending every shake
   costs ~6 ms per append).
 
@@ -39,12 +44,16 @@ the groups themselves.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import errno
 import json
+import math
+import operator
 import os
 import shutil
 import socket
+import tempfile
 import uuid
 from collections.abc import Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
@@ -83,22 +92,44 @@ def damaged_dir(store: str | Path) -> Path:
 
 def is_sweep_store(path: str | Path) -> bool:
     meta = integrity.read_json(Path(path) / "zarr.json")
-    return bool(meta) and SPEC_ATTR in meta.get("attributes", {})
+    attrs = meta.get("attributes") if meta else None
+    return isinstance(attrs, dict) and SPEC_ATTR in attrs
 
 
 def read_sweep_attrs(path: str | Path) -> dict[str, Any]:
-    """The root `tiheap_sweep` attribute of a store; UserError if it is not one."""
+    """The root `tiheap_sweep` attribute of a store; UserError if it is not one,
+    or if it is damaged (one line saying what is wrong)."""
     path = Path(path)
     meta = integrity.read_json(path / "zarr.json")
     if meta is None:
         raise UserError(f"{path} is not a zarr store (no readable zarr.json)")
-    attrs = meta.get("attributes", {}).get(SPEC_ATTR)
+    group_attrs = meta.get("attributes", {})
+    attrs = group_attrs.get(SPEC_ATTR) if isinstance(group_attrs, dict) else None
     if attrs is None:
         raise UserError(f"{path} is a zarr store but not a tiheap sweep (no {SPEC_ATTR} attr)")
+    if not isinstance(attrs, dict):
+        raise _damaged_root(path, "it is not a mapping")
     if attrs.get("format") != FORMAT:
         raise UserError(f"{path}: sweep store format {attrs.get('format')!r} is not "
                         f"{FORMAT}, which this tiheap reads")
+    for key in ("spec", "axes", "base_params", "runs"):
+        if key not in attrs:
+            raise _damaged_root(path, f"{key!r} is missing")
+        if not isinstance(attrs[key], dict):
+            raise _damaged_root(path, f"{key!r} is not a mapping")
+    for axis, values in attrs["axes"].items():
+        if not isinstance(values, list):
+            raise _damaged_root(path, f"axis {axis!r} is not a list")
+    for rid, coords in attrs["runs"].items():
+        if not isinstance(coords, dict):
+            raise _damaged_root(path, f"the coordinates of run {rid} are not a mapping")
     return attrs
+
+
+def _damaged_root(path: Path, what: str) -> UserError:
+    return UserError(f"{path}: the root's {SPEC_ATTR} attribute is damaged: {what} (the run "
+                     f"groups are not affected; restore {path / 'zarr.json'} from a copy, "
+                     f"or sweep into a new store)")
 
 
 def init_store(path: str | Path, spec_dict: dict[str, Any], axes: Mapping[str, Iterable],
@@ -111,8 +142,6 @@ def init_store(path: str | Path, spec_dict: dict[str, Any], axes: Mapping[str, I
     and new runs, so nothing already computed disappears from `open_sweep`.
     Returns the root attribute as written.
     """
-    import zarr  # zarr (~0.6 s): the cheap check of a group reads its JSON without it
-
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise UserError(f"store {path} exists and is not a directory")
@@ -133,11 +162,48 @@ def init_store(path: str | Path, spec_dict: dict[str, Any], axes: Mapping[str, I
         if new == old:
             return old
     try:
-        root = zarr.open_group(str(path), mode="a", zarr_format=3)
-        root.attrs[SPEC_ATTR] = _jsonable(new)
+        _write_root(path, _jsonable(new))
     except OSError as e:
-        raise UserError(f"cannot write store {path}: {e.strerror}") from None
+        raise UserError(f"cannot write store {path}: {e.strerror or e}") from None
     return new
+
+
+def _write_root(path: Path, attrs: dict[str, Any]) -> None:
+    """Set the root group's `SPEC_ATTR` (creating the group): the whole zarr.json
+    is written beside itself under a unique name, synced, and renamed over the
+    old one, so a reader sees the old root or the new one, never a mix."""
+    root = path / "zarr.json"
+    meta = integrity.read_json(root) if root.exists() else None
+    if meta is None:
+        meta = {"attributes": {}, "zarr_format": 3, "node_type": "group"}
+    if not isinstance(meta.get("attributes"), dict):
+        meta["attributes"] = {}
+    meta["attributes"][SPEC_ATTR] = attrs
+    data = json.dumps(meta, indent=2, allow_nan=False).encode()
+    path.mkdir(parents=True, exist_ok=True)
+    atomic_write(root, data)
+
+
+def atomic_write(dest: Path, data: bytes) -> None:
+    """Replace `dest` by `data` in one step: a temporary file with a unique name
+    in the same directory, fsync, rename over `dest`, fsync of the directory."""
+    try:
+        mode = os.stat(dest).st_mode & 0o777
+    except FileNotFoundError:
+        mode = 0o644
+    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fchmod(f.fileno(), mode)  # mkstemp makes it 0600
+            os.fsync(f.fileno())
+        os.replace(tmp, dest)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(dest.parent)
 
 
 def _check_compatible(path: Path, old: dict, new: dict) -> None:
@@ -155,25 +221,42 @@ def _check_compatible(path: Path, old: dict, new: dict) -> None:
                         f"not {new['spec'].get('snapshots')}{hint}")
 
 
+def _finite(obj: Any) -> Any:
+    """`obj` with every NaN and infinity (and NumPy scalar) made JSON's: null."""
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
 def _jsonable(obj: Any) -> Any:
-    return json.loads(json.dumps(obj))
+    """`obj` as strict JSON reads it back: NaN and infinity are null."""
+    return json.loads(json.dumps(_finite(obj), allow_nan=False))
 
 
 # ---- run groups -------------------------------------------------------------
 
 
-def check_run(store: str | Path, run_id: str, full: bool = False) -> tuple[str, str]:
+def check_run(store: str | Path, run_id: str, full: bool = False,
+              notes: list[str] | None = None) -> tuple[str, str]:
     """(status, what is wrong) of a run's group: COMPLETE, PARTIAL, DAMAGED or MISSING.
 
     The cheap check (`full` False) compares the group with its manifest by
-    array shapes and chunk file sizes; `full` also decodes every array and
-    compares its checksum. The reason is one line, "" when complete or missing.
+    array shapes and chunk file sizes, and its run_id and parameter hash with
+    its name; `full` also decodes every array and compares its checksum. The
+    reason is one line, "" when complete or missing. What was ignored but is
+    worth saying (files that are not zarr's) is appended to `notes`.
     """
     group = Path(store) / run_id
     if not os.path.lexists(group):
         return MISSING, ""
     try:
-        problems = integrity.check_group(group, full=full)
+        problems = integrity.check_group(group, full=full, name=run_id, notes=notes)
     except OSError as e:  # unreadable files, or the group moved away while we looked
         if not os.path.lexists(group):
             return MISSING, ""
@@ -190,17 +273,22 @@ def run_status(store: str | Path, run_id: str, full: bool = False) -> str:
     return check_run(store, run_id, full)[0]
 
 
-def check_runs(store: str | Path, run_ids: Iterable[str],
-               full: bool = False) -> dict[str, tuple[str, str]]:
-    """`check_run` of every run: (status, reason) by run id.
+def check_runs(store: str | Path, run_ids: Iterable[str], full: bool = False,
+               notes: dict[str, list[str]] | None = None) -> dict[str, tuple[str, str]]:
+    """`check_run` of every run: (status, reason) by run id; `notes` gets the
+    notes of the runs that have some.
 
     A few threads overlap the file reads (and, with `full`, the decoding and
     hashing, which release the GIL).
     """
     run_ids = list(run_ids)
+    found: dict[str, list[str]] = {r: [] for r in run_ids}
     with ThreadPoolExecutor(max_workers=8) as pool:
-        out = pool.map(lambda r: check_run(store, r, full), run_ids)
-        return dict(zip(run_ids, out, strict=True))
+        out = pool.map(lambda r: check_run(store, r, full, found[r]), run_ids)
+        result = dict(zip(run_ids, out, strict=True))
+    if notes is not None:
+        notes.update({r: n for r, n in found.items() if n})
+    return result
 
 
 def statuses(store: str | Path, run_ids: Iterable[str]) -> dict[str, str]:
@@ -290,7 +378,7 @@ def write_run(store: str | Path, run_id: str, data: RunData) -> str:
         manifest = integrity.build_manifest(tmp, arrays)
         # Last, in one metadata write: the manifest and the mark appear together.
         g.update_attributes({integrity.MANIFEST: manifest, "complete": True})
-        problems = integrity.check_group(tmp)
+        problems = integrity.check_group(tmp, name=run_id)
         if problems:
             raise OSError(f"staged group of {run_id} fails its own check: "
                           f"{integrity.summary(problems)}")
@@ -371,13 +459,91 @@ class RunNotComplete(UserError):
         super().__init__(f"run {run_id} is {status} in {store}" + (f": {reason}" if reason else ""))
 
 
+class CheckedSnapshots:
+    """A run's snapshots, read lazily from its zarr array, each checked against
+    its checksum in the manifest as it is read.
+
+    Indexes like a NumPy array of shape (n_snap, L, L) (an int, a slice or a
+    list of snapshots first, then anything NumPy takes); ``np.asarray`` reads
+    them all. A snapshot that fails its checksum raises `RunNotComplete` (a
+    UserError, one line naming the run and the snapshot). A group written
+    before per-snapshot checksums has one checksum for the array: the first
+    read then reads all the snapshots and checks them at once.
+    """
+
+    def __init__(self, array: Any, entry: Mapping[str, Any], run_id: str,
+                 store: str | Path, snapshot_k: np.ndarray) -> None:
+        self.array = array
+        self.shape = tuple(array.shape)
+        self.dtype = array.dtype
+        self.ndim = len(self.shape)
+        self.run_id, self.store = run_id, store
+        self._entry = entry
+        self._frames = entry.get("frames_sha256")
+        self._k = snapshot_k
+        self._good: set[int] = set()  # snapshots whose checksum matched
+        self._whole_good = False
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+        a = self[:]
+        return a if dtype is None else a.astype(dtype)
+
+    def __getitem__(self, key: Any) -> np.ndarray:
+        key = key if isinstance(key, tuple) else (key,)
+        if any(k is Ellipsis for k in key):
+            i = next(i for i, k in enumerate(key) if k is Ellipsis)
+            key = key[:i] + (slice(None),) * (self.ndim - len(key) + 1) + key[i + 1:]
+        first, rest = (key[0], key[1:]) if key else (slice(None), ())
+        n = self.shape[0]
+        if isinstance(first, int | np.integer):
+            i = operator.index(first)
+            if not -n <= i < n:
+                raise IndexError(f"snapshot {i} out of range for {n} snapshots")
+            return self._read([i % n])[0][rest]
+        which = range(n)[first] if isinstance(first, slice) else np.arange(n)[first]
+        return self._read([int(i) for i in np.atleast_1d(which)])[(slice(None), *rest)]
+
+    def _damaged(self, reason: str) -> RunNotComplete:
+        return RunNotComplete(self.run_id, self.store, DAMAGED, reason)
+
+    def _read(self, which: list[int]) -> np.ndarray:
+        if not which:
+            return np.empty((0, *self.shape[1:]), self.dtype)
+        if self._frames is None and not self._whole_good:
+            # A group without per-snapshot checksums: check them all, once.
+            problem = integrity.check_values({"arrays": {"snapshots": self._entry}},
+                                             "snapshots", np.asarray(self.array[...]))
+            if problem:
+                raise self._damaged(problem)
+            self._whole_good = True
+        lo, hi = min(which), max(which) + 1
+        try:
+            block = np.asarray(self.array[lo:hi])
+        except Exception as e:  # noqa: BLE001 - any decode error of any codec is damage
+            raise self._damaged(f"snapshots: {integrity.one_line(e)}") from None
+        out = block if which == list(range(lo, hi)) else block[[i - lo for i in which]]
+        if self._frames is not None:
+            for i, frame in zip(which, out, strict=True):
+                if i not in self._good:
+                    if not integrity.check_frame(self._entry, i, frame):
+                        k = self._k[i] if i < len(self._k) else "?"
+                        raise self._damaged(f"snapshots: checksum mismatch in snapshot {i} "
+                                            f"(k = {k}), values changed since written")
+                    self._good.add(i)
+        return out
+
+
 def read_run(store: str | Path, run_id: str, snapshots: bool = True) -> dict[str, Any]:
     """One complete run: {"attrs", "series": {col: array}, "snapshots", "snapshot_k"}.
 
-    `snapshots` is the zarr array itself (read lazily, checked by size only),
-    or None if not asked for. The series and snapshot_k are checked against
-    the manifest's checksums as they are read. A run that is not complete, or
-    is damaged, is a UserError saying what is wrong.
+    `snapshots` is a `CheckedSnapshots` (read lazily, every snapshot checked
+    against its checksum as it is read), or None if not asked for. The series
+    and snapshot_k are checked against the manifest's checksums as they are
+    read. A run that is not complete, or is damaged, is a UserError saying
+    what is wrong.
     """
     import zarr  # zarr (~0.6 s): see init_store
 
@@ -395,6 +561,10 @@ def read_run(store: str | Path, run_id: str, snapshots: bool = True) -> dict[str
         problem = integrity.check_values(attrs[integrity.MANIFEST], name, values)
         if problem:
             raise RunNotComplete(run_id, store, DAMAGED, problem)
-    return {"attrs": attrs, "series": series,
-            "snapshots": g["snapshots"] if snapshots else None,
-            "snapshot_k": snapshot_k}
+    checked = None
+    if snapshots:
+        entry = attrs[integrity.MANIFEST]["arrays"].get("snapshots")
+        if entry is None:
+            raise RunNotComplete(run_id, store, DAMAGED, "array snapshots not in the manifest")
+        checked = CheckedSnapshots(g["snapshots"], entry, run_id, store, snapshot_k)
+    return {"attrs": attrs, "series": series, "snapshots": checked, "snapshot_k": snapshot_k}

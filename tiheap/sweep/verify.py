@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import UserError
+from . import integrity
 from . import store as _store
 from .lock import StoreLock
 
@@ -34,13 +35,16 @@ DESCRIPTION = (
 @dataclass
 class VerifyResult:
     """What `verify_store` found: intact, damaged (id -> "status: reason") and
-    missing runs, and where --repair moved the damaged ones."""
+    missing runs, where --repair moved the damaged ones, and notes on what was
+    ignored (id -> notes: files that are not zarr's, a group with one checksum
+    for all its snapshots)."""
 
     store: Path
     intact: list[str] = field(default_factory=list)
     damaged: dict[str, str] = field(default_factory=dict)
     missing: list[str] = field(default_factory=list)
     moved: dict[str, Path | None] = field(default_factory=dict)
+    notes: dict[str, list[str]] = field(default_factory=dict)
     full: bool = True
     wall_s: float = 0.0
 
@@ -56,6 +60,15 @@ class VerifyResult:
             if rid in self.moved:
                 line += f" -> set aside in {self.moved[rid]}"
             lines.append(line)
+        whole = [rid for rid, notes in self.notes.items() if integrity.WHOLE_SNAPSHOTS in notes]
+        for rid, notes in self.notes.items():
+            lines += [f"note: {rid}: {note}" for note in notes
+                      if note != integrity.WHOLE_SNAPSHOTS]
+        if whole:
+            lines.append(f"note: {len(whole)} run{'s have' if len(whole) != 1 else ' has'} "
+                         f"one checksum for all {'their' if len(whole) != 1 else 'its'} "
+                         f"snapshots (written before per-snapshot checksums): checked, and "
+                         f"readers check them all at once")
         n = len(self.intact) + len(self.damaged) + len(self.missing)
         how = "checksums of every array" if self.full else "arrays and sizes"
         lines.append(f"tiheap verify: {n} runs in {self.store}: {len(self.intact)} intact, "
@@ -92,7 +105,8 @@ def verify_store(store: str | Path, repair: bool = False, full: bool = True) -> 
                         if g not in set(listed) and (store / g / "zarr.json").exists()]
     result = VerifyResult(store=store, full=full)
     with StoreLock(store, "verify --repair") if repair else contextlib.nullcontext() as lock:
-        for rid, (status, reason) in _store.check_runs(store, run_ids, full=full).items():
+        checks = _store.check_runs(store, run_ids, full=full, notes=result.notes)
+        for rid, (status, reason) in checks.items():
             if status == _store.COMPLETE:
                 result.intact.append(rid)
             elif status == _store.MISSING:
