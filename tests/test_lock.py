@@ -223,7 +223,12 @@ def test_a_driver_whose_lock_was_taken_over_stops(tmp_path: Path, monkeypatch,
     old.release()
     assert json.loads(lock_path(store).read_text())["token"] == new.token
     new.check()
+    # A lock file deleted and not taken again stops its driver too.
+    lock_path(store).unlink()
+    with pytest.raises(lk.LockLost, match="was deleted"):
+        new.check()
     new.release()
+    assert not lock_path(store).exists()
 
 
 def test_the_sweep_driver_stops_before_its_next_write(tmp_path: Path, monkeypatch) -> None:

@@ -491,7 +491,7 @@ class StoreLock:
     # ---- holding it -------------------------------------------------------------------
 
     def _lost_to(self) -> str | None:
-        """None while the lock file is ours, else who holds it now (one phrase)."""
+        """None while the lock file is ours, else what became of it (one phrase)."""
         if self._file is None:
             return None
         if _names(self.path, self._file):
@@ -501,8 +501,8 @@ class StoreLock:
             if info is not None and info.get("token") == self.token:
                 return None
         elif not self.path.exists():
-            return "nobody (its lock file was deleted)"
-        return describe(_read(self.path))
+            return "deleted (another driver may take it at any moment)"
+        return f"taken over by {describe(_read(self.path))}"
 
     def check(self) -> None:
         """Raise `LockLost` if another driver has taken this lock over.
@@ -514,16 +514,17 @@ class StoreLock:
             self.lost = self._lost_to()
         if self.lost is not None:
             raise LockLost(f"tiheap {self.what}: the lock {self.path} of store {self.store} "
-                           f"was taken over by {self.lost} while this driver ran; stopped "
-                           f"before writing again (the other driver carries on)")
+                           f"was {self.lost} while this driver ran; stopped before writing "
+                           f"again (the other driver carries on; rerun this one once it is "
+                           f"done)")
 
     def _refresh(self) -> None:
         while not self._stop.wait(REFRESH_S):
             lost = self._lost_to()
             if lost is not None:
                 self.lost = lost
-                logger.warning("tiheap %s: the lock %s was taken over by %s while this driver "
-                               "ran; it stops before its next write", self.what, self.path, lost)
+                logger.warning("tiheap %s: the lock %s was %s while this driver ran; it "
+                               "stops before its next write", self.what, self.path, lost)
                 return
             with contextlib.suppress(OSError):
                 if self._fd is not None and os.utime in os.supports_fd:
