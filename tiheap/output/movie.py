@@ -4,11 +4,18 @@ MP4 frames are streamed straight into ffmpeg (the binary bundled with
 imageio-ffmpeg, so it works headless and needs no system ffmpeg), so a long
 run never holds all frames in memory.  GIF frames are buffered until
 ``close()`` because the GIF writer needs them all at once.
+
+A movie is written under a temporary name beside its path and renamed to
+it only when whole, so a file at the movie's path is always a finished
+movie. After an error (the ``with`` block raised) the frames so far are
+kept as ``NAME.partial.EXT``, and one line on stderr says so.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 from collections.abc import Iterable
 from pathlib import Path
 from types import TracebackType
@@ -16,6 +23,8 @@ from types import TracebackType
 import imageio.v3 as iio
 import imageio_ffmpeg
 import numpy as np
+
+from .files import publish, temp_beside
 
 FORMATS = ("gif", "mp4", "none")
 _ALIGN = 16  # H.264 macroblock: pad instead of letting ffmpeg rescale
@@ -73,7 +82,14 @@ class MovieWriter:
         self._shape: tuple[int, ...] | None = None
         self._gif_frames: list[np.ndarray] = []
         self._ffmpeg = None  # imageio_ffmpeg.write_frames generator, started lazily
+        self._tmp: Path | None = None  # the MP4 ffmpeg writes, until it is whole
         self._closed = False
+        self._result: Path | None = None
+
+    @property
+    def partial_path(self) -> Path:
+        """Where the frames written before an error are kept: NAME.partial.EXT."""
+        return self.path.with_name(f"{self.path.stem}.partial{self.path.suffix}")
 
     def append(self, frame: FrameLike) -> None:
         """Add one frame (array or image path)."""
@@ -92,8 +108,9 @@ class MovieWriter:
         else:
             a = _pad_to_block(a)
             if self._ffmpeg is None:
+                self._tmp = temp_beside(self.path, suffix=".mp4")  # ffmpeg: by its suffix
                 self._ffmpeg = imageio_ffmpeg.write_frames(
-                    str(self.path),
+                    str(self._tmp),
                     size=(a.shape[1], a.shape[0]),
                     fps=self.fps,
                     codec="libx264",
@@ -108,25 +125,72 @@ class MovieWriter:
         self.n_frames += 1
 
     def close(self) -> Path | None:
-        """Finish the file; safe to call twice."""
+        """Finish the file and put it at its path; safe to call twice."""
         if self._closed:
-            return self.path if self.n_frames else None
+            return self._result
         self._closed = True
         if self.fmt == "none" or self.n_frames == 0:
             return None
+        try:
+            self._finish(self.path)
+        except BaseException:
+            self._discard()
+            raise
+        self._result = self.path
+        return self.path
+
+    def abort(self) -> Path | None:
+        """After an error: keep the frames so far as `partial_path` (never at
+        the movie's own path), say so on stderr, and return it (None if there
+        was nothing to keep or it could not be kept)."""
+        if self._closed:
+            return self._result
+        self._closed = True
+        if self.fmt == "none" or self.n_frames == 0:
+            self._discard()
+            return None
+        try:
+            self._finish(self.partial_path)
+        except Exception:  # noqa: BLE001 - the error being handled is the one to report
+            self._discard()
+            print(f"tiheap: warning: the movie {self.path} stopped by an error after "
+                  f"{self.n_frames} frames; none of it was kept", file=sys.stderr)
+            return None
+        print(f"tiheap: warning: the movie stopped by an error after {self.n_frames} frames; "
+              f"they are in {self.partial_path}, not {self.path.name}", file=sys.stderr)
+        return self.partial_path
+
+    def _finish(self, target: Path) -> None:
         if self.fmt == "gif":
-            iio.imwrite(
-                self.path,
-                np.stack(self._gif_frames),
-                extension=".gif",
-                duration=1000.0 / self.fps,  # ms per frame
-                loop=0,  # loop forever
-            )
+            tmp = temp_beside(target, suffix=".gif")
+            try:
+                iio.imwrite(
+                    tmp,
+                    np.stack(self._gif_frames),
+                    extension=".gif",
+                    duration=1000.0 / self.fps,  # ms per frame
+                    loop=0,  # loop forever
+                )
+                publish(tmp, target)
+            except BaseException:
+                tmp.unlink(missing_ok=True)
+                raise
             self._gif_frames = []
         elif self._ffmpeg is not None:
-            self._ffmpeg.close()  # flushes and waits for ffmpeg to exit
+            ffmpeg, self._ffmpeg = self._ffmpeg, None
+            ffmpeg.close()  # flushes and waits for ffmpeg to exit
+            publish(self._tmp, target)
+            self._tmp = None
+
+    def _discard(self) -> None:
+        self._gif_frames = []
+        if self._ffmpeg is not None:
+            with contextlib.suppress(Exception):
+                self._ffmpeg.close()
             self._ffmpeg = None
-        return self.path
+        if self._tmp is not None:
+            self._tmp.unlink(missing_ok=True)
+            self._tmp = None
 
     def __enter__(self) -> MovieWriter:
         return self
@@ -137,7 +201,10 @@ class MovieWriter:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        self.close()
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
 
 
 def write_movie(

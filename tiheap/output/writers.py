@@ -17,10 +17,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..callbacks import Callback
-from ..errors import SimulationGuardError
-from ..records import SERIES_COLUMNS, ShakeRecord, read_series
+from ..errors import DataError, SimulationGuardError, read_failure
+from ..records import SERIES_COLUMNS, ShakeRecord, damaged_cell, parse_value, read_series
 from ..schedules import AtEnd, Every, Schedule
-from .files import atomic_write, npy_bytes
+from .files import atomic_rewrite, atomic_write, npy_bytes
 from .frames import render_frame, write_png
 from .movie import MovieWriter
 
@@ -63,11 +63,9 @@ class SeriesWriter(Callback):
     def _open(self, path: Path, header) -> csv.writer:
         if self.resume_at is not None and path.exists():
             # Cut the text, not a parse of it: the rows kept stay byte for byte
-            # (series.csv and timing.csv both start with k).
-            lines = path.read_text().splitlines(keepends=True)
-            keep = [lines[0]] + [ln for ln in lines[1:]
-                                 if ln.strip() and int(ln.split(",", 1)[0]) <= self.resume_at]
-            path.write_text("".join(keep))
+            # (series.csv and timing.csv both start with k). The cut file
+            # replaces the old one atomically: a kill here loses nothing.
+            atomic_rewrite(path, cut_rows(path, self.resume_at).encode())
             f = path.open("a", newline="")
             w = csv.writer(f, lineterminator="\n")
         else:
@@ -92,6 +90,41 @@ class SeriesWriter(Callback):
             f.close()
         self._files = []
         self._series = self._timing = None
+
+
+def cut_rows(path: Path, last_k: int) -> str:
+    """The text of a run's CSV file (series.csv, timing.csv) with only its
+    header and its whole rows of shakes k <= `last_k`, each as written.
+
+    Rows are judged as `read_series` judges them: blank lines and rows cut
+    short (too few cells, an empty cell, a last line cut inside its k) are
+    left out; a k that does not parse elsewhere is a `DataError` naming the
+    file and the line.
+    """
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as e:
+        raise read_failure(path, e) from None
+    except UnicodeDecodeError:
+        raise DataError(f"{path} is not UTF-8 text; the file is damaged") from None
+    lines = text.splitlines(keepends=True)
+    if not lines:
+        return ""
+    width = len(lines[0].rstrip("\r\n").split(","))
+    keep = [lines[0] if lines[0].endswith("\n") else lines[0] + "\n"]
+    for i, ln in enumerate(lines[1:], start=2):
+        cells = ln.rstrip("\r\n").split(",")
+        if not ln.strip() or len(cells) != width or not all(cells):
+            continue
+        try:
+            k = parse_value("k", cells[0])
+        except ValueError:
+            if i == len(lines) and not ln.endswith("\n"):
+                continue  # the last line, cut short
+            raise damaged_cell(path, i, "k", cells[0]) from None
+        if k <= last_k:
+            keep.append(ln if ln.endswith("\n") else ln + "\n")
+    return "".join(keep)
 
 
 def _fmt(v) -> str:
