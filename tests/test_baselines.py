@@ -203,11 +203,12 @@ def test_numba_result_does_not_depend_on_threads(nb):
 
 
 def test_seconds_per_shake(impl):
-    # A difference of two timings of tiny runs: on a loaded machine noise can
-    # exceed one shake's cost and make it slightly negative, so only its
-    # magnitude is checked here; the arithmetic is checked below.
-    t = impl.seconds_per_shake(8, GAMMA, 1, 2, threads=1)
-    assert math.isfinite(t) and abs(t) < 30.0
+    # A difference of two timings: each the fastest of 3 (noise only adds
+    # time), 7 shakes apart at L = 16 (about 20 ms of Numba work, 0.6 s of
+    # NumPy), so noise cannot make it negative, and a sign error or timing the
+    # wrong run would; the arithmetic is checked below.
+    t = impl.seconds_per_shake(L, GAMMA, 1, 8, threads=1, repeats=3)
+    assert math.isfinite(t) and 0.0 < t < 30.0
 
 
 def test_seconds_per_shake_is_the_difference_per_shake():

@@ -211,31 +211,25 @@ def test_bug_numpy_float_is_accepted_but_breaks_params_toml():
     assert Params.from_dict(tomllib.loads(to_toml(p))) == p
 
 
-@pytest.mark.parametrize("kw", [{"dt": 1e-300, "max_flight_time": 1e10},
-                                {"max_flight_time": 1e308, "dt": 1e-3}, {"theta_c": 1e-300}],
-                         ids=["tiny-dt", "huge-max-flight-time", "tiny-theta-c"])
-def test_bug_accepted_value_crashes_the_run(kw):
-    from tiheap.errors import SimulationGuardError
-    from tiheap.simulation import Simulation
-
-    try:
-        p = Params(L=8, shakes=1, **kw)
-    except ParameterError:
-        return  # rejected up front: the fix
-    sim = Simulation(p)
-    try:
-        sim.run()
-    except (UserError, SimulationGuardError):
-        pass
-    finally:
-        sim.close()
+@pytest.mark.parametrize("kw,needle", [
+    ({"dt": 1e-300, "max_flight_time": 1e10}, "max_flight_time/dt must be <= 1e9 steps"),
+    ({"max_flight_time": 1e308, "dt": 1e-3}, "max_flight_time/dt must be <= 1e9 steps"),
+    ({"theta_c": 1e-300}, "theta_c (angle of repose, radians) must be in"),
+], ids=["tiny-dt", "huge-max-flight-time", "tiny-theta-c"])
+def test_bug_accepted_value_crashes_the_run(kw, needle):
+    """Values that once passed validation and then crashed (or hung) the run
+    are refused up front, in one line that says what is wrong."""
+    with pytest.raises(ParameterError) as e:
+        Params(L=8, shakes=1, **kw)
+    assert one_line(e.value) and needle in str(e.value), str(e.value)
 
 
 def test_bug_subnormal_value_does_not_round_trip():
-    try:
-        p = Params(delta=SUBNORMAL)
-    except ParameterError:
-        return  # rejected up front: the fix
+    """A subnormal that would not survive params.toml is refused up front."""
+    with pytest.raises(ParameterError, match="delta = 5e-324 is subnormal") as e:
+        Params(delta=SUBNORMAL)
+    assert one_line(e.value)
+    p = Params(delta=2.5e-308)  # the smallest normal numbers are kept, exactly
     assert Params.from_dict(tomllib.loads(to_toml(p))) == p
 
 
@@ -366,6 +360,14 @@ def _unreadable(tmp: Path) -> Path:
     return p
 
 
+def _read_fails_even_as_root(tmp: Path) -> Path:
+    """A file that opens but whose read fails (EIO), whoever reads it."""
+    path = Path("/proc/self/mem")  # reading at offset 0 (unmapped) is an I/O error
+    if not path.exists():
+        pytest.skip("needs Linux's /proc/self/mem for a read that fails as root")
+    return path
+
+
 def _through_a_file(tmp: Path) -> Path:
     (tmp / "plain").write_text("L = 8\n")
     return tmp / "plain" / "c.toml"
@@ -390,13 +392,16 @@ def _link_loop(tmp: Path) -> Path:
     (_link_loop, "cannot read config file"),
     (lambda t: t / ("n" * 300 + ".toml"), "cannot read config file"),
     (_unreadable, "cannot read config file"),
+    (_read_fails_even_as_root, "cannot read config file /proc/self/mem: Input/output error"),
 ], ids=["directory", "missing-dir-dotdot", "path-through-a-file", "dangling-symlink",
-        "symlink-loop", "name-too-long", "chmod-000"])
+        "symlink-loop", "name-too-long", "chmod-000", "read-error-eio"])
 def test_config_path_that_cannot_be_read(tmp_path, make, needle):
     path = make(tmp_path)
-    if needle == "cannot read config file" and path.name == "locked.toml" \
-            and os.access(path, os.R_OK):
-        pytest.skip("running as root: a chmod 000 file is still readable")
+    if path.name == "locked.toml" and os.access(path, os.R_OK):
+        # Root (how CI runs) reads a chmod 000 file: it is then a config like
+        # any other. The read failure root cannot bypass is read-error-eio.
+        assert load_config(path) == ({"L": 8}, {})
+        return
     with pytest.raises(ParameterError) as e:
         load_config(path)
     assert one_line(e.value) and needle in str(e.value), str(e.value)

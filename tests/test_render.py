@@ -85,11 +85,18 @@ def test_draw_text_changes_pixels_within_box() -> None:
 
 
 def test_draw_text_clips_at_borders() -> None:
+    """Text that overhangs every side is the window of the same text drawn on
+    a larger canvas, pixel for pixel; text wholly outside changes nothing."""
     img = np.zeros((10, 20, 3), dtype=np.uint8)
     draw_text(img, "WWWWWWWWWW", -3, -4, scale=3)  # overhangs every side
+    m = 8
+    big = np.zeros((10 + 2 * m, 20 + 2 * m, 3), dtype=np.uint8)
+    draw_text(big, "WWWWWWWWWW", -3 + m, -4 + m, scale=3)
+    assert img.any() and np.array_equal(img, big[m:m + 10, m:m + 20])
+    before = img.copy()
     draw_text(img, "far away", 500, 500)
-    assert img.shape == (10, 20, 3)
-    assert img.any()
+    draw_text(img, "far away", -500, -500)
+    assert np.array_equal(img, before)
 
 
 # --- frames -----------------------------------------------------------------
@@ -159,9 +166,11 @@ def test_write_gif(tmp_path: Path) -> None:
 def test_write_gif_from_paths_single_frame(tmp_path: Path) -> None:
     f = write_png(tmp_path / "f0.png", _frames(1)[0])
     p = write_movie([f], tmp_path / "one.gif", "gif")
-    assert p is not None
+    assert p == tmp_path / "one.gif"
     back = iio.imread(p, index=None)
-    assert back.shape[0] == 1 or back.ndim == 3
+    frame = iio.imread(f)
+    assert back.shape == (1, *frame.shape)  # one frame, read from its PNG
+    assert np.array_equal(back[0], frame)  # the frame's few colours survive the palette
 
 
 @pytest.mark.parametrize("count", [1, 5])

@@ -180,11 +180,19 @@ def test_task_reporter_is_a_no_op_outside_a_worker(monkeypatch) -> None:
     _drive(pg.TaskReporter(None, None, every_s=0.0), last=3)  # no topic: not asked to report
     assert worker.events == []
 
+    tries = []
+
     def broken(topic: str, msg: dict) -> None:
+        tries.append(msg["done"])
         raise OSError("stream closed")
 
     worker.log_event = broken
-    _drive(pg.TaskReporter("t", "key", every_s=0.0), last=3)  # a failed send fails nothing
+    reporter = pg.TaskReporter("t", "key", every_s=0.0)
+    _drive(reporter, last=3)  # a failed send fails nothing (_drive would raise) ...
+    assert tries == [0]  # ... and the reporter stops at once: no send per shake after it
+    worker.log_event = FakeWorker.log_event.__get__(worker)
+    _drive(reporter, last=2)  # a new run (start) of the same reporter sends again
+    assert [m["done"] for _, m in worker.events] == [0, 1, 2]
 
 
 def test_tasks_report_progress_before_they_end(tmp_path: Path, monkeypatch) -> None:
