@@ -53,16 +53,12 @@ class State:
         if site_parallel:
             self.ua = ti.field(ti.f32, shape)
             self.ub = ti.field(ti.f32, shape)
-            self.acc_u = ti.field(ti.f32, shape)
-            self.acc_h = ti.field(ti.f32, shape)
             self.stage_fly = ti.field(ti.i8, shape)
         else:
             self.ring_u = ti.field(ti.f32, (R, nb, 8, L + 2))
             self.ring_s1 = ti.field(ti.f32, (R, nb, 4, L + 2))
             self.ring_s2 = ti.field(ti.f32, (R, nb, 4, L + 2))
             self.ring_s3 = ti.field(ti.f32, (R, nb, 4, L + 2))
-            self.ring_au = ti.field(ti.f32, (R, nb, 4, L))
-            self.ring_ah = ti.field(ti.f32, (R, nb, 4, L))
             self.ring_fly = ti.field(ti.i32, (R, nb, 4, L))
             self.block_flying = ti.field(ti.i32, (R, nb))
             # Skipping resting blocks (flight._block): per block, the flying sites of
@@ -213,23 +209,116 @@ def row_blocks(L: int) -> int:
 # Taichi compiles a kernel once per distinct set of fields it is given, so a
 # fresh State per run would recompile everything (seconds). Runs in one
 # process (tests, sweep workers) therefore reuse released States of the same
-# shape.
-_pool: dict[tuple, list[State]] = {}
+# shape. The pool is bounded: released States beyond `POOL_BYTES` are evicted,
+# least recently released first (the one just released always stays, so a
+# worker running one big shape again and again keeps its compiled kernels).
+#
+# Dropping a State frees nothing by itself: Taichi places `ti.field`s in root
+# SNode trees it never destroys. So a State is built with its fields in trees
+# of its own (`_build`), and eviction destroys them, which gives the memory
+# back (and makes Taichi recompile the kernels of the States still in use,
+# once: a destroyed tree clears every compiled kernel).
+
+#: Bytes of released States the pool keeps (Taichi memory, host or device).
+POOL_BYTES = 1 << 30
+
+#: Released States, least recently released first.
+_pool: list[State] = []
+
+
+def _key(state: State) -> tuple:
+    return (state.L, state.R, state.site_parallel, state.blocks)
+
+
+def nbytes(state: State) -> int:
+    """Bytes of Taichi memory the fields of `state` hold."""
+    return sum(int(np.prod(f.shape, dtype=np.int64)) * np.dtype(to_numpy_type(f.dtype)).itemsize
+               for f in vars(state).values() if isinstance(f, ti.Field))
+
+
+def _build(L: int, R: int, site_parallel: bool, blocks: int | None) -> State:
+    """A new State whose fields are in SNode trees of its own (`state._trees`),
+    so that `_evict` can free them. Where Taichi's internals are not as this
+    expects (another version), a plain State, whose memory is never freed."""
+    from taichi._snode.fields_builder import FieldsBuilder
+    from taichi.lang import impl
+
+    rt = impl.get_runtime()
+    if not (hasattr(impl, "_root_fb") and isinstance(getattr(rt, "unfinalized_fields_builder",
+                                                              None), dict)):
+        state = State(L, R, site_parallel, blocks)
+        state._trees = None
+        return state
+    trees: list = []
+
+    class Owned(FieldsBuilder):
+        # Taichi finalises the root itself when State.__init__ first writes a
+        # field; keep the tree it makes (it drops the root's trees).
+        def finalize(self, raise_warning: bool = True):
+            tree = super().finalize(raise_warning=False)
+            trees.append(tree)
+            return tree
+
+    # Fields go to impl._root_fb, so that is swapped for the State's own
+    # builder while it is made. The default root (with any fields others
+    # declared and Taichi has not placed yet) is put back untouched after.
+    saved = impl._root_fb
+    saved_tb = rt.unfinalized_fields_builder.pop(saved, None)
+    before = set(rt.unfinalized_fields_builder)
+    impl._root_fb = Owned()
+    try:
+        state = State(L, R, site_parallel, blocks)
+        rest = impl._root_fb  # Owned, or the root Taichi made after finalising it
+        if not rest.finalized:
+            if rest.empty:
+                rt.unfinalized_fields_builder.pop(rest, None)
+            else:
+                trees.append(rest.finalize(raise_warning=False))
+    except BaseException:
+        for b in set(rt.unfinalized_fields_builder) - before:  # half-made builders
+            rt.unfinalized_fields_builder.pop(b, None)
+        for tree in trees:
+            tree.destroy()
+        raise
+    finally:
+        impl._root_fb = saved
+        if saved_tb is not None:
+            rt.unfinalized_fields_builder[saved] = saved_tb
+    state._trees = trees
+    return state
+
+
+def _evict(state: State) -> None:
+    """Free the Taichi memory of a released State; it must not be used again."""
+    for tree in state._trees:
+        if not tree.destroyed:
+            tree.destroy()
+    state._trees = []
 
 
 def acquire(L: int, R: int = 1, site_parallel: bool = False, blocks: int | None = None) -> State:
     """A State for R replicas of an L x L lattice: a released one if there is one."""
-    free = _pool.get((L, R, site_parallel, blocks or row_blocks(L)))
-    if not free:
-        return State(L, R, site_parallel, blocks)
-    state = free.pop()
-    state.set_options()  # the default model options until a user sets others
-    return state
+    key = (L, R, site_parallel, blocks or row_blocks(L))
+    for i in range(len(_pool) - 1, -1, -1):  # the most recently released first
+        if _key(_pool[i]) == key:
+            state = _pool.pop(i)
+            state.set_options()  # the default model options until a user sets others
+            return state
+    return _build(L, R, site_parallel, blocks)
 
 
 def release(state: State) -> None:
-    """Give a State back for reuse; its contents are overwritten by the next user."""
+    """Give a State back for reuse; its contents are overwritten by the next
+    user. Released States over `POOL_BYTES` are evicted, oldest first."""
     state.schedule = None
     state.skip = True
-    key = (state.L, state.R, state.site_parallel, state.blocks)
-    _pool.setdefault(key, []).append(state)
+    _pool.append(state)
+    over = sum(nbytes(s) for s in _pool) - POOL_BYTES
+    for old in _pool[:-1]:
+        if over <= 0:
+            break
+        if getattr(old, "_trees", None) is None:
+            continue  # fields in Taichi's root: dropping it would free nothing
+        _pool.remove(old)
+        over -= nbytes(old)
+        _evict(old)
