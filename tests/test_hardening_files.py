@@ -171,7 +171,9 @@ def test_movie_whose_encoding_fails_leaves_nothing(tmp_path, monkeypatch):
     def broken(*a, **kw):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(movie.iio, "imwrite", broken)
+    # The one frame is held back until close (it might repeat), so the GIF's
+    # encoding of it fails there.
+    monkeypatch.setattr(movie.GifImagePlugin, "getdata", broken)
     mw = MovieWriter(tmp_path / "m.gif", "gif")
     mw.append(_frame(1))
     with pytest.raises(OSError):

@@ -1,9 +1,12 @@
 """Assemble rendered frames into a GIF or an H.264 MP4.
 
+Frames go to disk as they come, so a long run never holds them in memory:
 MP4 frames are streamed straight into ffmpeg (the binary bundled with
-imageio-ffmpeg, so it works headless and needs no system ffmpeg), so a long
-run never holds all frames in memory.  GIF frames are buffered until
-``close()`` because the GIF writer needs them all at once.
+imageio-ffmpeg, so it works headless and needs no system ffmpeg), GIF
+frames are encoded one by one by `_GifStream` (Pillow's own GIF writer
+keeps every frame until the end). A GIF frame is held back only until the
+next one is known to differ, since identical consecutive frames become one
+longer frame, as Pillow writes them.
 
 A movie is written under a temporary name beside its path and renamed to
 it only when whole, so a file at the movie's path is always a finished
@@ -23,6 +26,7 @@ from types import TracebackType
 import imageio.v3 as iio
 import imageio_ffmpeg
 import numpy as np
+from PIL import GifImagePlugin, Image
 
 from .files import publish, temp_beside
 
@@ -62,6 +66,62 @@ def _pad_to_block(a: np.ndarray) -> np.ndarray:
     return a
 
 
+class _GifStream:
+    """An animated GIF written frame by frame, with what Pillow's ``save_all``
+    gives for the same frames: each frame quantised to an adaptive palette of
+    its own, a later frame cropped to the box where it differs from the one
+    before, identical consecutive frames merged into one longer frame; the
+    first frame's palette is the global one, and the GIF loops forever.
+    Holds at most one frame back (and the colours of the last one written)."""
+
+    def __init__(self, path: Path, duration_ms: float) -> None:
+        self._fp = open(path, "wb")  # noqa: SIM115 - closed by close()/discard()
+        self._duration = duration_ms
+        self._pending: list | None = None  # [P image, seen RGB, duration, box]
+
+    def append(self, rgb: np.ndarray) -> None:
+        im = Image.fromarray(rgb).convert("P", palette=Image.Palette.ADAPTIVE)
+        seen = np.asarray(im.convert("RGB"))  # what a reader of the GIF gets
+        if self._pending is None:
+            self._pending = [im, seen, self._duration, None]
+            return
+        last = self._pending[1]
+        differ = np.any(seen != last, axis=2)
+        if not differ.any():
+            self._pending[2] += self._duration
+            return
+        rows, cols = np.flatnonzero(differ.any(axis=1)), np.flatnonzero(differ.any(axis=0))
+        box = (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
+        self._write(*self._pending)
+        self._pending = [im, seen, self._duration, box]
+
+    def _write(self, im: Image.Image, seen: np.ndarray, duration: float, box) -> None:
+        # getheader optimises the palette in place (Pillow's save does the same)
+        # and gives the global header; getdata one frame's header and pixels.
+        info = {"optimize": True, "loop": 0, "duration": duration}
+        header, _ = GifImagePlugin.getheader(im, None, info)
+        if box is None:
+            self._fp.writelines(header)
+            params = {"duration": duration}
+        else:
+            params = {"duration": duration, "include_color_table": True}
+            if box != (0, 0, *im.size):
+                im = im.crop(box)
+        self._fp.writelines(GifImagePlugin.getdata(im, box[:2] if box else (0, 0), **params))
+
+    def close(self) -> None:
+        """Write the held-back frame and the trailer, and close the file."""
+        if self._pending is not None:
+            self._write(*self._pending)
+            self._pending = None
+        self._fp.write(b";")
+        self._fp.close()
+
+    def discard(self) -> None:
+        self._pending = None
+        self._fp.close()
+
+
 class MovieWriter:
     """Write a movie frame by frame: ``append(frame)`` repeatedly, then ``close()``.
 
@@ -80,9 +140,9 @@ class MovieWriter:
         self.fps = float(fps)
         self.n_frames = 0
         self._shape: tuple[int, ...] | None = None
-        self._gif_frames: list[np.ndarray] = []
+        self._gif: _GifStream | None = None  # started lazily
         self._ffmpeg = None  # imageio_ffmpeg.write_frames generator, started lazily
-        self._tmp: Path | None = None  # the MP4 ffmpeg writes, until it is whole
+        self._tmp: Path | None = None  # the movie being written, until it is whole
         self._closed = False
         self._result: Path | None = None
 
@@ -104,7 +164,10 @@ class MovieWriter:
         elif a.shape != self._shape:
             raise ValueError(f"frame shape {a.shape} differs from first frame {self._shape}")
         if self.fmt == "gif":
-            self._gif_frames.append(a)
+            if self._gif is None:
+                self._tmp = temp_beside(self.path, suffix=".gif")
+                self._gif = _GifStream(self._tmp, 1000.0 / self.fps)  # ms per frame
+            self._gif.append(a)
         else:
             a = _pad_to_block(a)
             if self._ffmpeg is None:
@@ -161,29 +224,21 @@ class MovieWriter:
         return self.partial_path
 
     def _finish(self, target: Path) -> None:
-        if self.fmt == "gif":
-            tmp = temp_beside(target, suffix=".gif")
-            try:
-                iio.imwrite(
-                    tmp,
-                    np.stack(self._gif_frames),
-                    extension=".gif",
-                    duration=1000.0 / self.fps,  # ms per frame
-                    loop=0,  # loop forever
-                )
-                publish(tmp, target)
-            except BaseException:
-                tmp.unlink(missing_ok=True)
-                raise
-            self._gif_frames = []
+        if self._gif is not None:
+            gif, self._gif = self._gif, None
+            gif.close()
         elif self._ffmpeg is not None:
             ffmpeg, self._ffmpeg = self._ffmpeg, None
             ffmpeg.close()  # flushes and waits for ffmpeg to exit
+        if self._tmp is not None:
             publish(self._tmp, target)
             self._tmp = None
 
     def _discard(self) -> None:
-        self._gif_frames = []
+        if self._gif is not None:
+            with contextlib.suppress(Exception):
+                self._gif.discard()
+            self._gif = None
         if self._ffmpeg is not None:
             with contextlib.suppress(Exception):
                 self._ffmpeg.close()
