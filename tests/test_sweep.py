@@ -519,6 +519,23 @@ def test_batched_sweep_records_the_batch(tmp_path: Path, client) -> None:
         np.testing.assert_array_equal(got["snapshots"][-1].sum(), np.float32(want[-1].mass))
 
 
+def test_auto_batches_after_the_first_task_are_cut_at_its_measured_speed(
+        tmp_path: Path, client, monkeypatch) -> None:
+    """#19 item 7: the prior cost of a site-shake (here absurdly slow, so that it
+    cuts every run into a task of its own) sizes only the first task per worker
+    slot; the rest are cut at the speed the first finished task measured on
+    the workers, which puts them back into batches (before: 8 tasks of 1)."""
+    from tiheap.sweep import runner
+
+    monkeypatch.setattr(runner._progress, "SITE_SHAKE_S", 1000.0)
+    monkeypatch.setattr(runner, "BATCH_BUDGET_S", 1e4)
+    spec = small_spec(tmp_path, "measured", axes="gamma = [6.0, 9.0]\nseeds = 4")
+    res = run_sweep(spec, scheduler=client, progress=False)
+    assert res.ok and len(res.done) == 8
+    batches = sorted(s["batch"] for s in res.summaries.values())
+    assert batches.count(1) == 2 and min(batches[2:]) >= 2, batches  # 2 slots: 2 first
+
+
 def test_auto_batching_says_once_when_the_worker_count_cannot_be_read() -> None:
     """runner._slots: "auto" fills the cluster's workers; when the scheduler does
     not say how many (or has none yet), one slot is assumed and said, once."""

@@ -276,3 +276,26 @@ def test_bound_batches_cuts_long_batches_only() -> None:
     assert [len(t) for t in bound_batches([runs], 180, threads=2)] == [16, 16, 16, 16]
     small = _runs(30, 16, 10)
     assert bound_batches([small], 180) == [small]
+
+
+def test_bound_batches_at_a_measured_speed_and_what_a_task_measured() -> None:
+    """After the first task, batches are cut at the speed it measured (with
+    its threads, so not divided again), not at the prior SITE_SHAKE_S."""
+    from tiheap.sweep.runner import _measured_cost
+
+    runs = _runs(64, 128, 200)
+    # Measured 4x faster than the prior: 4x the runs per task.
+    fast = pg.SITE_SHAKE_S / 4
+    assert [len(t) for t in bound_batches([runs], 180, threads=2, site_shake_s=fast)] == \
+        [32, 32]
+    assert [len(t) for t in bound_batches([runs], 180, site_shake_s=pg.SITE_SHAKE_S)] == \
+        [len(t) for t in bound_batches([runs], 180)]
+    group = _runs(3, 16, 10)
+    work = 3 * 10 * 16 * 16
+    outs = [{"status": "written", "wall_s": w} for w in (1.0, 2.0, 3.0)]  # since task start
+    assert _measured_cost(group, outs) == 3.0 / work
+    outs[0] = {"status": "exists", "wall_s": 0.0}  # not simulated: not work
+    assert _measured_cost(group, outs) == 3.0 / (work * 2 / 3)
+    assert _measured_cost(group, [{"status": "exists", "wall_s": 0.0}] * 3) is None
+    assert _measured_cost(group, outs[:2] + [{"run_id": "r2", "error": "x"}]) is None
+    assert _measured_cost(group, [o | {"batch_error": "x"} for o in outs]) is None

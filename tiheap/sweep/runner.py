@@ -61,10 +61,13 @@ DASK_CONFIG = {
 }
 
 #: batch = "auto" cuts a batch whose estimated work (runs x shakes x L^2 x
-#: progress.SITE_SHAKE_S, divided by the task's CPU threads) is above this
-#: many seconds into nearly equal smaller ones: a killed worker or driver
-#: loses at most about this much work per worker (on the CPU; GPU tasks are
-#: not cut). Batching still pays at a few runs per task.
+#: the cost of a site-shake) is above this many seconds into nearly equal
+#: smaller ones: a killed worker or driver loses at most about this much work
+#: per worker (on the CPU; GPU tasks are not cut). Batching still pays at a
+#: few runs per task. The cost is the one the first finished task measured on
+#: the workers (its wall time, compile included, over its site-shakes): the
+#: driver submits one task per worker slot, cut at the prior
+#: progress.SITE_SHAKE_S / threads, and cuts the rest once one has finished.
 BATCH_BUDGET_S = 180.0
 
 #: While tasks run, the driver checks at least this often (seconds) that its
@@ -306,14 +309,30 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
                 for run in group:
                     failed(run, attempt, error, tb)
             fut.release()
+            if held:  # the first wave: cut the rest at the speed measured here
+                cost = _measured_cost(group, outcomes) if fut.status == "finished" else None
+                if cost is not None or pending.is_empty():
+                    cut = bound_batches(_merge_held(held), BATCH_BUDGET_S, spec.threads or 1,
+                                        site_shake_s=cost)
+                    held.clear()
+                    for g in cut:
+                        pending.add(submit(g, 1))
+                else:  # nothing measured: keep this slot busy with a piece cut by the prior
+                    pending.add(submit(held.pop(0)[1], 1))
 
         # Tasks run one at a time per worker process (see task), whatever its
         # thread count: the worker count is what "auto" fills.
-        tasks = group_runs(todo, spec.batch, _slots(client, spec.batch, note), arch=spec.arch)
+        slots = _slots(client, spec.batch, note)
+        tasks = group_runs(todo, spec.batch, slots, arch=spec.arch)
+        held: list[tuple[int, list[RunSpec]]] = []  # (group, runs): cut again when measured
         if spec.batch == "auto" and spec.arch == "cpu":
-            tasks = bound_batches(tasks, BATCH_BUDGET_S, spec.threads or 1)
-        prog.note(f"tiheap sweep: {len(todo)} of {result.total} runs to do, in {len(tasks)} "
-                  f"task{'s' if len(tasks) != 1 else ''}, into {store_path}")
+            pieces = [(i, g) for i, group in enumerate(tasks)
+                      for g in bound_batches([group], BATCH_BUDGET_S, spec.threads or 1)]
+            tasks, held = [g for _, g in pieces[:slots]], pieces[slots:]
+        n_tasks = len(tasks) + len(held)
+        prog.note(f"tiheap sweep: {len(todo)} of {result.total} runs to do, in {n_tasks}"
+                  f"{' or more' if held else ''} task{'s' if n_tasks != 1 else ''}, into "
+                  f"{store_path}")
         if lock is not None:
             lock.check()
         pending = as_completed([submit(g, 1) for g in tasks])
@@ -337,23 +356,48 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
             raise
 
 
-def bound_batches(tasks: list[list[RunSpec]], budget_s: float,
-                  threads: int = 1) -> list[list[RunSpec]]:
+def bound_batches(tasks: list[list[RunSpec]], budget_s: float, threads: int = 1,
+                  site_shake_s: float | None = None) -> list[list[RunSpec]]:
     """Cut every task whose estimated work is above `budget_s` seconds into
     nearly equal tasks that are not (a single run is never cut).
 
-    The estimate is runs x shakes x L^2 x `progress.SITE_SHAKE_S` / threads,
-    a CPU figure. Order is kept.
+    The estimate is runs x shakes x L^2 x `site_shake_s`, the seconds per
+    site-shake a task measured (with its threads); before any measurement
+    (None) the prior `progress.SITE_SHAKE_S` / threads, a CPU figure. Order
+    is kept.
     """
+    if site_shake_s is None:
+        site_shake_s = _progress.SITE_SHAKE_S / max(1, threads)
     out: list[list[RunSpec]] = []
     for group in tasks:
         p = group[0].params
-        per_run = p.shakes * p.L * p.L * _progress.SITE_SHAKE_S / max(1, threads)
+        per_run = p.shakes * p.L * p.L * site_shake_s
         size = max(1, int(budget_s // per_run)) if per_run > 0 else len(group)
         n = -(-len(group) // size)
         bounds = [round(i * len(group) / n) for i in range(n + 1)]
         out.extend(group[a:b] for a, b in zip(bounds, bounds[1:], strict=False))
     return out
+
+
+def _measured_cost(group: list[RunSpec], outcomes: list[dict[str, Any]]) -> float | None:
+    """Seconds per site-shake of one finished task: its wall time (the last
+    run's `wall_s`, counted from the task's start) over the site-shakes it
+    simulated; None when nothing ran or the task failed (a batch that failed
+    ran its runs again alone, which says nothing of a batch's speed)."""
+    if any("error" in o or "batch_error" in o for o in outcomes):
+        return None
+    work = sum(r.params.shakes * r.params.L ** 2
+               for r, o in zip(group, outcomes, strict=True) if o.get("status") != "exists")
+    wall = max((float(o.get("wall_s", 0.0)) for o in outcomes), default=0.0)
+    return wall / work if work > 0 and wall > 0 else None
+
+
+def _merge_held(held: list[tuple[int, list[RunSpec]]]) -> list[list[RunSpec]]:
+    """The held pieces put back together by the group they were cut from."""
+    groups: dict[int, list[RunSpec]] = {}
+    for i, runs in held:
+        groups.setdefault(i, []).extend(runs)
+    return list(groups.values())
 
 
 def _quietly(fn: Any, *args: Any) -> None:
