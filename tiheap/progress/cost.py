@@ -2,8 +2,9 @@
 
 `SITE_SHAKE_S` is the prior cost of one lattice site advanced by one shake,
 which the sweep uses before anything is measured: for the progress of tasks
-that have not reported yet, and for the size of batches
-(`tiheap.sweep.runner.BATCH_BUDGET_S`).
+that have not reported yet, and for the size of the first batches, one per
+worker slot (`tiheap.sweep.runner.BATCH_BUDGET_S`; the later ones are cut at
+the speed the first finished task measured).
 
 `SweepWork` counts a sweep's work in run-shakes (one run advanced by one
 shake): the tasks in flight (`TaskWork`), the work of the tasks that ended
@@ -27,8 +28,8 @@ from dataclasses import dataclass
 __all__ = ["SITE_SHAKE_S", "SweepWork", "TaskWork"]
 
 #: Seconds per lattice site and shake of one replica on one CPU thread: the
-#: prior of the sweep's estimates (progress of running tasks, batch sizes;
-#: runner.BATCH_BUDGET_S). Measured 3.3-5.6 us at L = 64 and 128, gamma 6-14,
+#: prior of the sweep's estimates (progress of running tasks, the first batch
+#: sizes; runner.BATCH_BUDGET_S). Measured 3.3-5.6 us at L = 64 and 128, gamma 6-14,
 #: on the 2-core development machine while another job ran; the slow end is
 #: taken, so estimated batches err on the short side.
 SITE_SHAKE_S = 5e-6
