@@ -19,18 +19,21 @@ obvious left-to-right reading is used and marked "order:" below.
 
 Scalar parameters reach the kernels as float32 kernel arguments converted
 from the float64 ``Params`` values (round to nearest); derived numbers
-(beta, tan(theta_c), the squared stop slope, eta * avalanche_dt) are formed
-in float64 first, as tiheap/simulation.py passes them. ``KernelArgs``
-(tiheap.kernels.args, the one the simulation passes) holds them.
+(beta, tan(theta_c), the squared stop slope, eta * avalanche_dt, the most
+RK4 steps of a flight) are formed in float64 first (docs/model.md,
+"Parameters as the kernels see them"). `kernel_args` derives them here from
+the parameters themselves, not from tiheap's ``KernelArgs.of`` or the
+derived properties of ``Params``, so that a wrong derivation there cannot
+pass bit for bit; tests/test_reference.py checks that the two agree.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from tiheap.kernels.args import KernelArgs
 from tiheap.params import QUANTA_PER_GRAIN
 
 F = np.float32
@@ -75,8 +78,53 @@ def u01(h: int) -> np.float32:
 # ---- parameters as the kernels see them -------------------------------------
 
 
-def _args(p) -> KernelArgs:
-    return p if isinstance(p, KernelArgs) else KernelArgs.of(p)
+@dataclass(frozen=True)
+class Args:
+    """The scalars of a run as the kernels see them (the fields of tiheap's
+    KernelArgs, which `kernel_args` must equal)."""
+
+    L: int
+    seed: int
+    nbar: np.float32
+    delta: np.float32
+    gamma: np.float32
+    xi: np.float32
+    n0sq: np.float32
+    n1sq: np.float32
+    nu: np.float32
+    dt: np.float32
+    sc: np.float32
+    stop2: np.float32
+    beta: np.float32
+    edt: np.float32
+    max_sweeps: int
+    max_steps: int
+    hop_nearest: bool
+    launch_hops: bool
+
+
+def kernel_args(p) -> Args:
+    """docs/model.md's derived numbers of the parameters `p`: each formed in
+    float64 from the parameters themselves, then rounded once to float32."""
+    tan_c = math.tan(float(p.theta_c))  # sc = tan(theta_c)
+    return Args(
+        L=int(p.L), seed=int(p.seed),
+        nbar=F(p.nbar), delta=F(p.delta), gamma=F(p.gamma), xi=F(p.xi),
+        n0sq=F(p.n0sq), n1sq=F(p.n1sq), nu=F(p.nu), dt=F(p.dt),
+        sc=F(tan_c),
+        stop2=F((tan_c * (1.0 + float(p.cutoff))) ** 2),  # (sc (1 + cutoff))^2
+        beta=F(1.0 / tan_c ** 2),  # beta = 1 / tan^2(theta_c)
+        edt=F(float(p.eta) * float(p.avalanche_dt)),  # eta dtau
+        max_sweeps=int(p.max_sweeps),
+        max_steps=math.ceil(float(p.max_flight_time) / float(p.dt)),
+        hop_nearest=p.hop_rounding == "nearest", launch_hops=bool(p.launch_hops),
+    )
+
+
+def _args(p):
+    """The kernel scalars of parameters `p` (`kernel_args`), or `p` itself
+    when it holds them already (an `Args` or tiheap's KernelArgs)."""
+    return p if hasattr(p, "stop2") else kernel_args(p)
 
 
 def alpha(n: np.float32, a: KernelArgs) -> np.float32:
@@ -279,10 +327,11 @@ class Layer:
         """One RK4 step with index `step` (t = step dt)."""
         a = self.a
         nu, dt = a.nu, a.dt
-        half = F(0.5) * dt
-        sixth = dt / F(6.0)
+        # RK4 in its nested form (exact for this affine system with the step's
+        # flying set fixed): v1 = u + dt/4 f(u), v2 = u + dt/3 f(v1),
+        # v3 = u + dt/2 f(v2), u1 = u + dt f(v3), h1 = h + dt v3.
+        q1, q2, q3 = dt * F(0.25), dt / F(3.0), dt * F(0.5)
         one = F(1.0)
-        two = F(2.0)
         u, h = self.u, self.h
         # 1. Lift-off of resting sites that the coupling pulls up.
         k1 = nu * laplacian(u) - one
@@ -291,21 +340,13 @@ class Layer:
         self.flying |= lift
         fl = self.flying
         zero = np.float32(0.0)
-        # 2. RK4 stages; resting sites have ua = ub = 0.
-        acc_u = k1
-        acc_h = u.copy()
-        ua = np.where(fl, u + half * k1, zero)
-        k2 = nu * laplacian(ua) - one
-        acc_u = acc_u + two * k2
-        acc_h = acc_h + two * ua
-        ub = np.where(fl, u + half * k2, zero)
-        k3 = nu * laplacian(ub) - one
-        acc_u = acc_u + two * k3
-        acc_h = acc_h + two * ub
-        ua = np.where(fl, u + dt * k3, zero)
-        k4 = nu * laplacian(ua) - one
-        u1 = u + sixth * (acc_u + k4)
-        h1 = h + sixth * (acc_h + ua)
+        # 2. The stages; resting sites have v = 0 in every stage.
+        v1 = np.where(fl, u + q1 * k1, zero)
+        v2 = np.where(fl, u + q2 * (nu * laplacian(v1) - one), zero)
+        v3 = np.where(fl, u + q3 * (nu * laplacian(v2) - one), zero)
+        k4 = nu * laplacian(v3) - one
+        u1 = u + dt * k4
+        h1 = h + dt * v3
         # 3-4. Update, landing and bounce, site by site.
         for i, j in zip(*np.nonzero(fl), strict=True):
             u0, h0 = u[i, j], h[i, j]

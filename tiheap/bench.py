@@ -246,11 +246,14 @@ NUMPY_MAX_L = 512
 def _tiheap_run(L: int, gamma: float, shakes: int, seed: int = 0,
                 threads: int | None = None, **params) -> np.ndarray:
     """tiheap with the baselines' run() signature: V(k), k = 0..shakes (threads
-    are those Taichi started with)."""
+    are those Taichi started with). Like the baselines it computes V and the
+    record's counters only: no heap census or S(q) (observe_every = 0), which a
+    default run adds on the host every shake from L = 128 on."""
     from .params import Params
     from .simulation import Simulation
 
-    with Simulation(Params(L=L, gamma=gamma, seed=seed, shakes=shakes, **params)) as sim:
+    with Simulation(Params(L=L, gamma=gamma, seed=seed, shakes=shakes, **params),
+                    observe_every=0) as sim:
         return np.array([r.V for r in sim.run()])
 
 

@@ -35,10 +35,13 @@ __all__ = ["PooledLattices", "Simulation", "advance", "kernel_schedule", "mass_q
 #: RK4 steps per kernel launch of each flight schedule (kernels/flight.py);
 #: the host checks `flying_total` after each launch. Steps after the last
 #: landing are exact no-ops, so this changes only speed.
-STEPS_PER_LAUNCH = {"rows": 32, "replicas": 64, "sites": 8}
+STEPS_PER_LAUNCH = {"rows": 4, "replicas": 64, "sites": 8}
 #: Avalanche sweep pairs per host convergence check, per schedule (a
 #: "replicas" task sweeps until its replica relaxes or the pairs run out).
 SWEEP_PAIRS_PER_CHECK = {"rows": 4, "replicas": 256, "sites": 4}
+#: Smallest L that a run with fewer replicas than threads spreads over the
+#: threads ("rows"); below it a step is too short for the hand-off.
+ROWS_MIN_L = 256
 
 
 def relax(state, params: Params, pairs_per_check: int | None = None,
@@ -153,24 +156,23 @@ def advance(state, p: Params, k: int, lap=None) -> np.ndarray:
 
 def kernel_schedule(state) -> str:
     """How the flight's steps and the avalanche's sweeps are cut into tasks
-    (kernels/flight.py): "sites" on a GPU, "replicas" (a replica per task, all
-    its steps or sweeps in it) on a CPU. All give the same bits;
-    `state.schedule` overrides the choice (tests, benchmarks).
+    (kernels/flight.py); all give the same bits, and `state.schedule`
+    overrides the choice (tests, benchmarks):
 
-    "rows" (the lattice's row blocks shared by the threads) is not chosen on
-    its own, from measurement on the project's 2-core machine (issue #18):
-    Taichi 1.7.4's pool ran a loop of a few block_dim-1 tasks on one worker
-    (scripts/pool_probe.py), so the former per-step passes over row blocks
-    were one thread's work plus halo rows and hand-offs (2 threads at 0.92x
-    of 1); the team flight that replaced them runs its members at once but
-    spins at every step's barrier, which on the loaded machine made it 1.8x
-    slower than one task (scripts/ab_flight.py, lockstep). One task per
-    replica is never slower than one thread; batches spread their replicas
-    over the threads."""
+    * "sites" on a GPU;
+    * "rows" on a CPU when there are fewer replicas than threads and the
+      lattice is large enough (L >= ROWS_MIN_L): every step and sweep is one
+      parallel pass over the row blocks, so a single run uses every thread,
+      at ~15 us of thread hand-off per pass;
+    * "replicas" otherwise: a replica per task, all its steps or sweeps in
+      it, no hand-off at all; batches spread their replicas over the threads.
+"""
     if state.schedule:
         return state.schedule
     if state.site_parallel:
         return "sites"
+    if state.R < state.threads and state.L >= ROWS_MIN_L:
+        return "rows"
     return "replicas"
 
 

@@ -50,6 +50,7 @@ class State:
         nb = self.blocks = blocks or row_blocks(L)
         self.schedule: str | None = None  # set to force a schedule (tests, benchmarks)
         self.site_parallel = site_parallel
+        self.threads = _threads()  # CPU threads: whether "rows" pays (simulation.kernel_schedule)
         if site_parallel:
             self.ua = ti.field(ti.f32, shape)
             self.ub = ti.field(ti.f32, shape)
@@ -70,12 +71,6 @@ class State:
             self.blk_skip = ti.field(ti.i32, (R, nb))
             self.skip_rest = ti.field(ti.i32, ())  # 1: skip resting blocks (same bits)
             self.skip_rest[None] = 1
-            # The "rows" schedule's team (flight.steps_rows): one member per CPU
-            # thread, counters of blocks claimed and done, flying sites per step.
-            self.team = _threads()
-            self.team_done = ti.field(ti.i32, ())
-            self.team_fly = ti.field(ti.i32, TEAM_MAX_STEPS)
-            self.team_claim = ti.field(ti.i32, (TEAM_MAX_STEPS, self.team))
             # The avalanche's rows: quanta and densities of three rows (padded),
             # x-face fluxes of two rows, y-face fluxes of one; steep flags per
             # block for the last two sweeps.
@@ -188,8 +183,6 @@ class State:
             self.blk_skip.fill(0)
 
 
-#: Most RK4 steps of one "rows" launch (flight.steps_rows).
-TEAM_MAX_STEPS = 64
 
 
 def _threads() -> int:

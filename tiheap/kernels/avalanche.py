@@ -28,6 +28,8 @@ import taichi as ti
 from .hop import INV_Q
 from .lattice import periodic
 
+TASK_SPAN = 512  # as flight.TASK_SPAN
+
 
 @ti.func
 def _nf(f: ti.template(), r: ti.i32, i: ti.i32, j: ti.i32) -> ti.f32:
@@ -307,9 +309,13 @@ def sweeps_rows(s: ti.template(), npairs: ti.template(), sweep0: ti.i32, sc: ti.
     nb = ti.static(s.av_steep.shape[2])
     for k in ti.static(range(2 * npairs)):
         src, dst = ti.static((s.nq, s.nq2) if k % 2 == 0 else (s.nq2, s.nq))
-        ti.loop_config(block_dim=1)
-        for r, b in ti.ndrange(s.seed.shape[0], nb):
-            if s.relaxed[r] == 0:
+        # One task per block: with block_dim 1 Taichi 1.7.4's CPU pool ran a loop of
+        # a few iterations on one worker (flight.TASK_SPAN).
+        ti.loop_config(block_dim=TASK_SPAN)
+        for x in range(s.seed.shape[0] * nb * TASK_SPAN):
+            r = x // TASK_SPAN // nb
+            b = x // TASK_SPAN % nb
+            if x % TASK_SPAN == 0 and s.relaxed[r] == 0:
                 n = sweep0 + k
                 if n > 0 and _steep_before(s, r, 1 - k % 2) == 0:
                     _relaxed_before(s, r, n)  # every block of r writes the same

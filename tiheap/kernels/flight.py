@@ -18,13 +18,18 @@ site by site, before any bounce of the site reads it (see hop.py).
 How the steps are cut into work is a schedule; every schedule does the same
 float32 operations per site, so all give the same bits:
 
-* `steps_rows` (CPU): a step is one pass. The lattice is cut into blocks of
-  rows, one task each; a task runs the four RK4 stages down its rows as a
-  pipeline (stage s of row t needs stage s-1 of rows t-1..t+1), keeping the
-  stage rows in small ring buffers that stay in cache, and recomputes the
-  three halo rows it needs from its neighbours. The inner loops over a row
-  are straight-line float arithmetic on contiguous, padded rows: the code
-  LLVM vectorises. Landers (a few per row) are handled after the row.
+* `steps_rows` (CPU, a run with fewer replicas than threads): a step is one
+  parallel pass over the row blocks. A task runs the four RK4 stages down its
+  block's rows as a pipeline (stage s of row t needs stage s-1 of rows
+  t-1..t+1), keeping the stage rows in small ring buffers that stay in cache,
+  and recomputes the three halo rows it needs from its neighbours. The inner
+  loops over a row are straight-line float arithmetic on contiguous, padded
+  rows: the code LLVM vectorises. Landers (a few per row) are handled after
+  the row. Taichi's pool joins the threads after each pass (~15 us); no
+  thread ever waits inside a pass for another, so a thread slowed by other
+  load delays only its own blocks. (Until 0.2 a team of one task per thread
+  ran all steps of a launch and spun on a counter between them: on the loaded
+  2-core machine that was 1.8x slower than one task.)
 * `steps_replicas` (CPU, small lattices or many replicas): each replica is
   one task that runs every step of the launch itself (the whole lattice as
   one block), so a step costs no thread hand-off at all.
@@ -65,6 +70,12 @@ def scatter_buffer(s, parity: int):
 def lap5(c: ti.f32, ip: ti.f32, im: ti.f32, jp: ti.f32, jm: ti.f32) -> ti.f32:
     """The 5-point Laplacian in the documented summation order (lattice.laplacian)."""
     return (((ip + im) + jp) + jm) - 4.0 * c
+
+
+@ti.func
+def _nested(dt: ti.f32) -> ti.math.vec3:
+    """The stage coefficients dt/4, dt/3, dt/2 of RK4's nested form (docs/model.md)."""
+    return ti.math.vec3(dt * 0.25, dt / 3.0, dt * 0.5)
 
 
 @ti.func
@@ -223,8 +234,8 @@ def _load_u(s: ti.template(), ui: ti.template(), r: ti.i32, b: ti.i32, t: ti.i32
 
 @ti.func
 def _stage1(s: ti.template(), fi: ti.template(), r: ti.i32, b: ti.i32, t: ti.i32, nu: ti.f32,
-            half: ti.f32):
-    """k1, lift-off, and the stage-2 velocity of pipeline row t."""
+            q1: ti.f32):
+    """k1 = nu Lap(u) - 1, lift-off, and v1 = u + (dt/4) k1 of pipeline row t."""
     L = ti.static(s.nq.shape[1])
     g = _wrap(t, L)
     sl = t & 3
@@ -236,17 +247,15 @@ def _stage1(s: ti.template(), fi: ti.template(), r: ti.i32, b: ti.i32, t: ti.i32
                        U[r, b, c, j]) - 1.0
         fl = ti.select(fi[r, g, j] != 0, 1, ti.select(k1 > 0.0, 1, 0))
         s.ring_fly[r, b, sl, j] = fl
-        s.ring_au[r, b, sl, j] = k1
-        s.ring_ah[r, b, sl, j] = uc
-        s.ring_s1[r, b, sl, j + 1] = ti.select(fl != 0, uc + half * k1, 0.0)
+        s.ring_s1[r, b, sl, j + 1] = ti.select(fl != 0, uc + q1 * k1, 0.0)
     _pad(s.ring_s1, r, b, sl, L)
 
 
 @ti.func
 def _stage_mid(s: ti.template(), src: ti.template(), dst: ti.template(), r: ti.i32, b: ti.i32,
                t: ti.i32, nu: ti.f32, c: ti.f32):
-    """RK4 stage 2 or 3 of pipeline row t: k = nu Lap(src) - 1 joins the
-    accumulators with weight 2; the next stage velocity is u + c k (0 on the plate)."""
+    """RK4 stage 2 or 3 of pipeline row t (nested form): the next stage velocity
+    u + c (nu Lap(src) - 1), 0 on the plate."""
     L = ti.static(s.nq.shape[1])
     sl = t & 3
     up, dn = (t - 1) & 3, (t + 1) & 3
@@ -255,9 +264,6 @@ def _stage_mid(s: ti.template(), src: ti.template(), dst: ti.template(), r: ti.i
         a = src[r, b, sl, j + 1]
         k = nu * lap5(a, src[r, b, dn, j + 1], src[r, b, up, j + 1], src[r, b, sl, j + 2],
                       src[r, b, sl, j]) - 1.0
-        # Plain read and write: `+=` on a field would be an atomic add.
-        s.ring_au[r, b, sl, j] = s.ring_au[r, b, sl, j] + 2.0 * k
-        s.ring_ah[r, b, sl, j] = s.ring_ah[r, b, sl, j] + 2.0 * a
         dst[r, b, sl, j + 1] = ti.select(s.ring_fly[r, b, sl, j] != 0,
                                          s.ring_u[r, b, uc, j + 1] + c * k, 0.0)
     _pad(dst, r, b, sl, L)
@@ -266,7 +272,7 @@ def _stage_mid(s: ti.template(), src: ti.template(), dst: ti.template(), r: ti.i
 @ti.func
 def _stage4(s: ti.template(), hi: ti.template(), uo: ti.template(), ho: ti.template(),
             fo: ti.template(), fold: ti.template(), r: ti.i32, b: ti.i32, t: ti.i32, nu: ti.f32,
-            sixth: ti.f32) -> ti.math.ivec2:
+            dt: ti.f32) -> ti.math.ivec2:
     """Stage 4 and the update of (owned) row t, and the previous step's hops folded
     into its density; returns (sites flying, sites landed) in the row."""
     L = ti.static(s.nq.shape[1])
@@ -282,8 +288,8 @@ def _stage4(s: ti.template(), hi: ti.template(), uo: ti.template(), ho: ti.templ
                        S[r, b, sl, j]) - 1.0
         u0 = s.ring_u[r, b, uc, j + 1]
         h0 = hi[r, t, j]
-        u1 = u0 + sixth * (s.ring_au[r, b, sl, j] + k4)
-        h1 = h0 + sixth * (s.ring_ah[r, b, sl, j] + a)
+        u1 = u0 + dt * k4
+        h1 = h0 + dt * a
         fl = s.ring_fly[r, b, sl, j]
         uo[r, t, j] = ti.select(fl != 0, u1, u0)
         ho[r, t, j] = ti.select(fl != 0, h1, h0)
@@ -291,7 +297,8 @@ def _stage4(s: ti.template(), hi: ti.template(), uo: ti.template(), ho: ti.templ
         flying += fl
         landed += ti.select((fl != 0) & (h1 < 0.0), 1, 0)
         # Unconditional (no branch, so the loop stays vector code): the
-        # scatter buffer is zero almost everywhere.
+        # scatter buffer is zero almost everywhere. (A separate loop that writes
+        # only where it is not was 1 ns per site-step slower at L = 512.)
         s.nq[r, t, j] = s.nq[r, t, j] + fold[r, t, j]
         fold[r, t, j] = 0
     return ti.math.ivec2(flying, landed)
@@ -323,8 +330,7 @@ def _advance_rows(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32,
     uo, ho, fo = ti.static(buffers(s, 1 - parity))
     target = ti.static(scatter_buffer(s, parity))
     fold = ti.static(scatter_buffer(s, 1 - parity))
-    half = 0.5 * dt
-    sixth = dt / 6.0
+    q1, q2, q3 = _nested(dt)
     for t in range(i0 - 4, i0 - 2):
         _load_u(s, ui, r, b, t)
     flying = 0
@@ -334,14 +340,14 @@ def _advance_rows(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32,
     # previous stage on the rows around it, computed in the iterations before).
     for t in range(i0 - 3, i1 + 3):
         _load_u(s, ui, r, b, t + 1)
-        _stage1(s, fi, r, b, t, nu, half)
+        _stage1(s, fi, r, b, t, nu, q1)
         if t - 1 >= i0 - 2:
-            _stage_mid(s, s.ring_s1, s.ring_s2, r, b, t - 1, nu, half)
+            _stage_mid(s, s.ring_s1, s.ring_s2, r, b, t - 1, nu, q2)
         if t - 2 >= i0 - 1:
-            _stage_mid(s, s.ring_s2, s.ring_s3, r, b, t - 2, nu, dt)
+            _stage_mid(s, s.ring_s2, s.ring_s3, r, b, t - 2, nu, q3)
         if t - 3 >= i0:
             row = t - 3
-            fl = _stage4(s, hi, uo, ho, fo, fold, r, b, row, nu, sixth)
+            fl = _stage4(s, hi, uo, ho, fo, fold, r, b, row, nu, dt)
             n = fl[0]
             if fl[1] > 0:
                 n -= _bounce_row(s, hi, uo, ho, fo, target, r, b, row, step, dt, xi,
@@ -415,64 +421,26 @@ def _block(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32, step: 
 @ti.kernel
 def steps_rows(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f32, nu: ti.f32,
                xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
-    """Up to 2 npairs RK4 steps from step index `step0` (even), all in one launch: a team
-    of `s.team` tasks (one per CPU thread) works through the (replica, row block)
-    pairs of each step, member w first taking those of its own share (so a block's
-    rows stay in the cache of the core that computed them the step before), then
-    any left in the others'. A member waits for every block of step k to be done
-    before it takes one of step k + 1 (a step reads its neighbours' rows and
-    folds hops scattered anywhere), by spinning on an atomic counter: no return
-    to the host or the thread pool between steps. Blocks are claimed, never
-    assigned, so a member that starts late (or never) only leaves more work to
-    the others: nothing can wait for it. The team stops after a pair of steps at
-    whose end nothing flies in any replica (later steps would change nothing;
-    the remaining hops are folded by `land_hops`). Replicas in which nothing flew at
-    the start are skipped."""
-    T = ti.static(s.team)
+    """2 npairs RK4 steps from step index `step0` (even), one parallel pass per step
+    over the (replica, row block) pairs: Taichi's pool hands the blocks of a
+    step to its threads and joins them before the next pass (about 15 us a pass
+    on CPU), so no thread ever waits for another inside a pass (nothing spins:
+    a thread descheduled by other load delays its own blocks only). Blocks of
+    replicas in which nothing flew at the launch's start are skipped; a step
+    after the last landing only folds hops (skipping) or recomputes the rest
+    state, so its bits do not depend on how many steps a launch holds."""
     nb = ti.static(s.ring_u.shape[1])
-    NB = s.seed.shape[0] * nb
-    for _ in range(1):
-        s.team_done[None] = 0
-        for k in range(2 * npairs):
-            s.team_fly[k] = 0
-            for w in range(T):
-                s.team_claim[k, w] = 0
-    # One task per member. A loop of T iterations with block_dim 1 ran its tasks
-    # one after another on one worker of Taichi's pool (scripts/pool_probe.py);
-    # T tasks of TASK_SPAN iterations, only the first of which works, run at once.
-    ti.loop_config(block_dim=TASK_SPAN)
-    for x in range(T * TASK_SPAN):
-        if x % TASK_SPAN == 0:
-            w = x // TASK_SPAN
-            k = 0
-            while k < 2 * npairs:
-                if k > 0:
-                    # Spin until step k - 1 is done (an atomic read: never hoisted).
-                    while ti.atomic_add(s.team_done[None], 0) < k * NB:
-                        pass
-                    if k % 2 == 0 and ti.atomic_add(s.team_fly[k - 1], 0) == 0:
-                        break  # after a pair: the state is in buffer 0
-                for hh in range(T):
-                    h = (w + hh) % T
-                    start = h * NB // T
-                    count = (h + 1) * NB // T - start
-                    while True:
-                        c = ti.atomic_add(s.team_claim[k, h], 1)
-                        if c >= count:
-                            break
-                        r = (start + c) // nb
-                        b = (start + c) % nb
-                        n = 0
-                        if s.busy[r] != 0:
-                            if k % 2 == 0:
-                                n = _block(s, 0, r, b, step0 + k, dt, nu, xi, n0sq, n1sq)
-                            else:
-                                n = _block(s, 1, r, b, step0 + k, dt, nu, xi, n0sq, n1sq)
-                            s.block_flying[r, b] = n
-                            if n > 0:
-                                ti.atomic_add(s.team_fly[k], n)
-                        ti.atomic_add(s.team_done[None], 1)
-                k += 1
+    for k in ti.static(range(2 * npairs)):
+        ti.loop_config(block_dim=TASK_SPAN)  # one task per block (TASK_SPAN)
+        for x in range(s.seed.shape[0] * nb * TASK_SPAN):
+            if x % TASK_SPAN == 0:
+                rb = x // TASK_SPAN
+                r = rb // nb
+                b = rb % nb
+                n = 0
+                if s.busy[r] != 0:
+                    n = _block(s, k % 2, r, b, step0 + k, dt, nu, xi, n0sq, n1sq)
+                s.block_flying[r, b] = n
     _tally_flying(s, s.block_flying)
 
 
@@ -510,22 +478,18 @@ def steps_replicas(s: ti.template(), npairs: ti.i32, step0: ti.i32, dt: ti.f32, 
 
 @ti.func
 def _site_stage1(s: ti.template(), ui: ti.template(), fi: ti.template(), r: ti.i32, i: ti.i32,
-                 j: ti.i32, nu: ti.f32, half: ti.f32):
+                 j: ti.i32, nu: ti.f32, q1: ti.f32):
     u0 = ui[r, i, j]
     k1 = nu * laplacian(ui, r, i, j) - 1.0
     fl = ti.select(fi[r, i, j] != 0, 1, ti.select(k1 > 0.0, 1, 0))
     s.stage_fly[r, i, j] = ti.cast(fl, ti.i8)
-    s.acc_u[r, i, j] = k1
-    s.acc_h[r, i, j] = u0
-    s.ua[r, i, j] = ti.select(fl != 0, u0 + half * k1, 0.0)
+    s.ua[r, i, j] = ti.select(fl != 0, u0 + q1 * k1, 0.0)
 
 
 @ti.func
 def _site_stage_mid(s: ti.template(), ui: ti.template(), src: ti.template(), dst: ti.template(),
                     r: ti.i32, i: ti.i32, j: ti.i32, nu: ti.f32, c: ti.f32):
     k = nu * laplacian(src, r, i, j) - 1.0
-    s.acc_u[r, i, j] += 2.0 * k
-    s.acc_h[r, i, j] += 2.0 * src[r, i, j]
     dst[r, i, j] = ti.select(s.stage_fly[r, i, j] != 0, ui[r, i, j] + c * k, 0.0)
 
 
@@ -534,8 +498,7 @@ def steps_sites(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f
                 xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
     """2 npairs RK4 steps from step index `step0`, one thread per site and four
     passes per step (stage 4 also folds the previous hops and bounces)."""
-    half = 0.5 * dt
-    sixth = dt / 6.0
+    q1, q2, q3 = _nested(dt)
     for k in ti.static(range(2 * npairs)):
         ui, hi, fi = ti.static(buffers(s, k % 2))
         uo, ho, fo = ti.static(buffers(s, 1 - k % 2))
@@ -543,21 +506,21 @@ def steps_sites(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f
         fold = ti.static(scatter_buffer(s, 1 - k % 2))
         for r, i, j in s.nq:
             if s.busy[r] != 0:
-                _site_stage1(s, ui, fi, r, i, j, nu, half)
+                _site_stage1(s, ui, fi, r, i, j, nu, q1)
         for r, i, j in s.nq:
             if s.busy[r] != 0:
-                _site_stage_mid(s, ui, s.ua, s.ub, r, i, j, nu, half)
+                _site_stage_mid(s, ui, s.ua, s.ub, r, i, j, nu, q2)
         for r, i, j in s.nq:
             if s.busy[r] != 0:
-                _site_stage_mid(s, ui, s.ub, s.ua, r, i, j, nu, dt)
+                _site_stage_mid(s, ui, s.ub, s.ua, r, i, j, nu, q3)
         for r, i, j in s.nq:
             if s.busy[r] != 0:
                 fl = s.stage_fly[r, i, j] != 0
                 k4 = nu * laplacian(s.ua, r, i, j) - 1.0
                 u0 = ui[r, i, j]
                 h0 = hi[r, i, j]
-                u1 = u0 + sixth * (s.acc_u[r, i, j] + k4)
-                h1 = h0 + sixth * (s.acc_h[r, i, j] + s.ua[r, i, j])
+                u1 = u0 + dt * k4
+                h1 = h0 + dt * s.ua[r, i, j]
                 uo[r, i, j] = ti.select(fl, u1, u0)
                 ho[r, i, j] = ti.select(fl, h1, h0)
                 fo[r, i, j] = ti.cast(fl, ti.i8)

@@ -25,9 +25,9 @@ BATCH_MAX_BYTES = 2 << 30
 #: Bytes of the (R, L, L) fields of `tiheap.state.State` per site and replica
 #: with the CPU schedules (tests/test_batch.py checks it against the fields).
 BYTES_PER_SITE = 42
-#: The same with the GPU schedule, whose whole-lattice stage fields (ua, ub,
-#: acc_u, acc_h: f32; stage_fly: i8) add 17 B per site.
-GPU_BYTES_PER_SITE = BYTES_PER_SITE + 17
+#: The same with the GPU schedule, whose whole-lattice stage fields (ua, ub:
+#: f32; stage_fly: i8) add 9 B per site.
+GPU_BYTES_PER_SITE = BYTES_PER_SITE + 9
 
 
 def bytes_per_site(arch: str | None) -> int:
