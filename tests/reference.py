@@ -127,7 +127,7 @@ def _args(p):
     return p if hasattr(p, "stop2") else kernel_args(p)
 
 
-def alpha(n: np.float32, a: KernelArgs) -> np.float32:
+def alpha(n: np.float32, a: Args) -> np.float32:
     """Restitution alpha(n) = n0sq / (n^2 + n1sq), float32."""
     return a.n0sq / (n * n + a.n1sq)
 
@@ -392,7 +392,7 @@ def face_slopes2(nq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return sx, sy
 
 
-def face_quanta(dq: np.ndarray, s2: np.ndarray, a: KernelArgs) -> np.ndarray:
+def face_quanta(dq: np.ndarray, s2: np.ndarray, a: Args) -> np.ndarray:
     """Quanta moved toward the lower cell: sign(dq) trunc(c |dq|) where s^2 > sc^2."""
     sc2 = a.sc * a.sc
     steep = s2 > sc2
