@@ -100,7 +100,14 @@ def _land_fraction(h0: ti.f32, m0: ti.f32, h1: ti.f32, m1: ti.f32) -> ti.f32:
         tn = -1.0
         if dp != 0.0:
             tn = t - p / dp
-        t = ti.select((tn >= lo) & (tn <= hi), tn, 0.5 * (lo + hi))
+        t_next = ti.select((tn >= lo) & (tn <= hi), tn, 0.5 * (lo + hi))
+        # A step that leaves t where it was is a fixed point: every later step
+        # recomputes the same p, dp, lo, hi and t, so stopping gives the bits of
+        # all NEWTON_STEPS steps (tests/reference.py always takes all of them).
+        # From the secant root, most landings get there after 3-5 steps.
+        if t_next == t:
+            break
+        t = t_next
     return ti.min(ti.max(t, 1e-12), 1.0)
 
 
