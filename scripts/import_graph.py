@@ -13,13 +13,13 @@ subpackage (``kernels``, ``output``, ``sweep``). It then reports
   or through others);
 * upward arrows: a unit importing one of a higher layer in `LAYERS`;
 * sideways arrows: a unit importing another of its own layer (units of one
-  layer are beside each other and independent: output and sweep);
+  layer are beside each other and independent: baselines and output);
 * units `LAYERS` does not place (a new module must be given its floor);
 
 and exits with 1 if there is any, else 0. Layers, low to high, are the
 README's order: params -> state -> kernels -> simulation -> job/cli, with
-output and sweep beside each other above the simulation and analysis free
-of Taichi below it.
+output above the simulation, the sweep above output (its store writes
+through output's file and JSON helpers) and analysis free of Taichi below.
 """
 
 from __future__ import annotations
@@ -35,13 +35,15 @@ PACKAGE = "tiheap"
 
 #: Floors, low to high. A unit may import units of lower floors only.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "provenance", "records", "schedules"),  # plain facts, nothing of tiheap
+    ("errors",),  # the error types, nothing of tiheap
+    ("provenance", "records", "schedules"),  # plain facts (records name their errors)
     ("callbacks", "params"),  # the callback protocol; the run description
     ("analysis", "backend"),  # NumPy/SciPy analysis; the choice of arch
     ("kernels", "state"),  # Taichi
     ("simulation",),  # the shake loop
     ("batch", "progress"),  # R runs in one State; progress callbacks and bars
-    ("baselines", "output", "sweep"),  # beside each other: writers, readers, the sweep
+    ("baselines", "output"),  # beside each other: bench baselines; writers and file helpers
+    ("sweep",),  # the sweep and its store (writes through output's files and JSON)
     ("bench", "job", "movies"),  # commands over one floor below
     ("experiments",),  # the studies
     ("cli",),  # argument parsing

@@ -38,22 +38,23 @@ def test_finds_cycles_and_upward_and_sideways_arrows(tmp_path):
                          "if TYPE_CHECKING:\n    from .job import X  # annotations: left out\n",
         "job.py": "",
         "output/__init__.py": "",
-        "output/a.py": "from ..sweep import b\nfrom . import c\n",
+        "output/a.py": "from ..baselines import b\nfrom . import c\n",
         "output/c.py": "from .a import x\n",
-        "sweep/__init__.py": "",
-        "sweep/b.py": "import tiheap.errors\n",
+        "baselines/__init__.py": "",
+        "baselines/b.py": "import tiheap.errors\n",
     })
     mods = g.module_graph(pkg)
     assert mods["tiheap.params"] == {"tiheap.errors", "tiheap.simulation"}
     assert mods["tiheap.simulation"] == {"tiheap.params"}  # not job (TYPE_CHECKING)
-    assert mods["tiheap.output.a"] == {"tiheap.sweep.b", "tiheap.output.c"}
-    assert mods["tiheap.sweep.b"] == {"tiheap.errors"}
+    assert mods["tiheap.output.a"] == {"tiheap.baselines.b", "tiheap.output.c"}
+    assert mods["tiheap.baselines.b"] == {"tiheap.errors"}
     assert g.cycles(mods) == [["tiheap.output.a", "tiheap.output.c"],
                               ["tiheap.params", "tiheap.simulation"]]
     up, side, unplaced = g.arrows(mods)
-    assert up == ["params (floor 1) -> simulation (floor 4): tiheap.params imports "
+    assert up == ["params (floor 2) -> simulation (floor 5): tiheap.params imports "
                   "tiheap.simulation"]
-    assert side == ["output -> sweep (both floor 6): tiheap.output.a imports tiheap.sweep.b"]
+    assert side == ["output -> baselines (both floor 7): tiheap.output.a imports "
+                    "tiheap.baselines.b"]
     assert unplaced == []
     text, ok = g.report(pkg)
     assert not ok and "NOT OK" in text and "upward arrows: 1" in text

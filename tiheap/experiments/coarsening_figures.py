@@ -15,7 +15,6 @@ Definitions are those of tiheap/analysis/fields.py and scaling.py (docs/coarseni
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -24,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..analysis.scaling import DEFAULT_COLLAPSE_WINDOW, scaling_collapse
+from ..output.jsonio import dumps, to_jsonable
 from . import coarsening_evidence as ev
 from .plotting import pyplot, save_figure
 
@@ -183,20 +183,9 @@ def fig_heap_sizes(path: Path, dists: dict[str, dict[str, Any]], title: str = ""
 
 
 def _jsonable(r: dict[str, Any]) -> dict[str, Any]:
-    out = {k: v for k, v in r.items() if k not in ("S_ens", "q")}
-
-    def clean(v):
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, list | tuple):
-            return [clean(x) for x in v]
-        if isinstance(v, float | np.floating):  # 6 significant digits; strict JSON: no NaN/inf
-            return float(f"{float(v):.6g}") if math.isfinite(v) else None
-        if isinstance(v, np.integer):
-            return int(v)
-        return v
-
-    return clean(out)
+    """A result without its arrays, for coarsening.json: strict JSON, floats
+    to 6 significant digits."""
+    return to_jsonable({k: v for k, v in r.items() if k not in ("S_ens", "q")}, digits=6)
 
 
 def evidence(stores: Sequence[str | Path], out: str | Path, *,
@@ -259,7 +248,7 @@ def evidence(stores: Sequence[str | Path], out: str | Path, *,
             p = fig_finite_size(out / "finite_size.png", by_L, pick)
             summary["finite_size_figure"] = p.name
     (out / "coarsening.json").write_text(
-        json.dumps(_jsonable(summary), allow_nan=False, separators=(",", ":")) + "\n")
+        dumps(_jsonable(summary), indent=None, separators=(",", ":")) + "\n")
     return summary
 
 

@@ -62,10 +62,6 @@ def _digest(nq: np.ndarray, k: int, params_toml: str, version: str, arch: str) -
     return h.hexdigest()
 
 
-def _fsync_write(path: Path, data: bytes) -> None:
-    atomic_write(path, data, fsync=True)
-
-
 def write(directory: Path, sim: Simulation, arch: str) -> Path:
     """Write a checkpoint of `sim` after its current shake; returns its path."""
     directory.mkdir(parents=True, exist_ok=True)
@@ -83,9 +79,9 @@ def _write_arrays(directory: Path, k: int, nq: np.ndarray, params: Params, versi
                         version=version, arch=arch, format=np.int64(FORMAT), sha256=digest)
     name = f"ckpt-{k:07d}.npz"
     path = directory / name
-    _fsync_write(path, buf.getvalue())
+    atomic_write(path, buf.getvalue(), fsync=True)
     pointer = json.dumps({"file": name, "k": k, "sha256": digest}, indent=1).encode()
-    _fsync_write(directory / POINTER, pointer)
+    atomic_write(directory / POINTER, pointer, fsync=True)
     old = sorted(p for p in directory.glob("ckpt-*.npz") if p.name != name)
     for stale in old[:-(KEEP - 1)] if KEEP > 1 else old:
         stale.unlink(missing_ok=True)

@@ -96,6 +96,19 @@ def fsync_dir(directory: Path) -> None:
             os.close(fd)
 
 
+def fsync_tree(root: Path) -> None:
+    """Flush every file, then every directory, below `root` (and itself) to
+    the disk: a staged tree that a rename then makes visible."""
+    for dirpath, _dirs, files in os.walk(root, topdown=False):
+        for name in files:
+            fd = os.open(os.path.join(dirpath, name), os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        fsync_dir(Path(dirpath))
+
+
 def npy_bytes(a: np.ndarray) -> bytes:
     buf = io.BytesIO()
     np.save(buf, a)

@@ -44,16 +44,12 @@ the groups themselves.
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import errno
-import json
-import math
 import operator
 import os
 import shutil
 import socket
-import tempfile
 import uuid
 from collections.abc import Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
@@ -64,6 +60,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import UserError
+from ..output.files import atomic_write, fsync_dir, fsync_tree
+from ..output.jsonio import as_json, dumps
 from . import integrity
 
 #: Name of the root attribute holding the sweep description.
@@ -162,7 +160,7 @@ def init_store(path: str | Path, spec_dict: dict[str, Any], axes: Mapping[str, I
         if new == old:
             return old
     try:
-        _write_root(path, _jsonable(new))
+        _write_root(path, as_json(new))
     except OSError as e:
         raise UserError(f"cannot write store {path}: {e.strerror or e}") from None
     return new
@@ -179,31 +177,9 @@ def _write_root(path: Path, attrs: dict[str, Any]) -> None:
     if not isinstance(meta.get("attributes"), dict):
         meta["attributes"] = {}
     meta["attributes"][SPEC_ATTR] = attrs
-    data = json.dumps(meta, indent=2, allow_nan=False).encode()
+    data = dumps(meta, indent=2).encode()
     path.mkdir(parents=True, exist_ok=True)
-    atomic_write(root, data)
-
-
-def atomic_write(dest: Path, data: bytes) -> None:
-    """Replace `dest` by `data` in one step: a temporary file with a unique name
-    in the same directory, fsync, rename over `dest`, fsync of the directory."""
-    try:
-        mode = os.stat(dest).st_mode & 0o777
-    except FileNotFoundError:
-        mode = 0o644
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fchmod(f.fileno(), mode)  # mkstemp makes it 0600
-            os.fsync(f.fileno())
-        os.replace(tmp, dest)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(dest.parent)
+    atomic_write(root, data, fsync=True)  # mkstemp beside it, fsync, rename, fsync the dir
 
 
 def _check_compatible(path: Path, old: dict, new: dict) -> None:
@@ -211,7 +187,7 @@ def _check_compatible(path: Path, old: dict, new: dict) -> None:
     if list(old["axes"]) != list(new["axes"]):
         raise UserError(f"store {path} holds a sweep over axes {list(old['axes'])}, "
                         f"not {list(new['axes'])}{hint}")
-    if old["base_params"] != _jsonable(new["base_params"]):
+    if old["base_params"] != as_json(new["base_params"]):
         diff = sorted(k for k in set(old["base_params"]) | set(new["base_params"])
                       if old["base_params"].get(k) != new["base_params"].get(k))
         raise UserError(f"store {path} holds a sweep with other base parameters "
@@ -219,24 +195,6 @@ def _check_compatible(path: Path, old: dict, new: dict) -> None:
     if old["spec"].get("snapshots") != new["spec"].get("snapshots"):
         raise UserError(f"store {path} holds snapshots {old['spec'].get('snapshots')}, "
                         f"not {new['spec'].get('snapshots')}{hint}")
-
-
-def _finite(obj: Any) -> Any:
-    """`obj` with every NaN and infinity (and NumPy scalar) made JSON's: null."""
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    return obj
-
-
-def _jsonable(obj: Any) -> Any:
-    """`obj` as strict JSON reads it back: NaN and infinity are null."""
-    return json.loads(json.dumps(_finite(obj), allow_nan=False))
 
 
 # ---- run groups -------------------------------------------------------------
@@ -371,7 +329,7 @@ def write_run(store: str | Path, run_id: str, data: RunData) -> str:
                  "created": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
                  "complete": False}
         g = zarr.open_group(LocalStore(str(tmp)), mode="w-", zarr_format=3,
-                            attributes=_jsonable(attrs))
+                            attributes=as_json(attrs))
         for name, values in arrays.items():
             chunks = (1, *snaps.shape[1:]) if name == "snapshots" else "auto"
             g.create_array(name, data=values, chunks=chunks)
@@ -382,9 +340,9 @@ def write_run(store: str | Path, run_id: str, data: RunData) -> str:
         if problems:
             raise OSError(f"staged group of {run_id} fails its own check: "
                           f"{integrity.summary(problems)}")
-        _fsync_tree(tmp)  # the data reaches the disk before the group is visible
+        fsync_tree(tmp)  # the data reaches the disk before the group is visible
         status = _install(tmp, final)
-        _fsync_dir(store)
+        fsync_dir(store)
         return status
     finally:
         if tmp.exists():
@@ -393,28 +351,6 @@ def write_run(store: str | Path, run_id: str, data: RunData) -> str:
             stage_root.rmdir()  # only when empty: another task may be staging
         except OSError:
             pass
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass  # some filesystems cannot sync a directory; the files are synced
-    finally:
-        os.close(fd)
-
-
-def _fsync_tree(root: Path) -> None:
-    """fsync every file, then every directory, of a staged group."""
-    for dirpath, _dirs, files in os.walk(root, topdown=False):
-        for f in files:
-            fd = os.open(os.path.join(dirpath, f), os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-        _fsync_dir(Path(dirpath))
 
 
 def _install(tmp: Path, final: Path) -> str:
