@@ -30,9 +30,23 @@ def _ceil_to(v: int, m: int) -> int:
     return -(-v // m) * m
 
 
-def _block_mean(a: np.ndarray, block: int) -> np.ndarray:
-    """Mean over ``block x block`` tiles; ragged edge tiles average what they have."""
+def block_mean(a: np.ndarray, block: int, edge: str) -> np.ndarray:
+    """Means of the ``block x block`` tiles of the 2-D array `a`.
+
+    `edge` says what becomes of the rows and columns past the last whole
+    tile when `block` does not divide a side: "average" makes them tiles of
+    their own, each the mean of what it holds (a frame shows the whole
+    lattice); "crop" leaves them out (every value a mean of block^2 sites,
+    as the snapshots are kept).
+    """
+    if block < 1:
+        raise ValueError(f"block must be >= 1, got {block}")
     h, w = a.shape
+    if edge == "crop":
+        h, w = h // block * block, w // block * block
+        return a[:h, :w].reshape(h // block, block, w // block, block).mean(axis=(1, 3))
+    if edge != "average":
+        raise ValueError(f"edge must be 'average' or 'crop', got {edge!r}")
     rows = np.arange(0, h, block)
     cols = np.arange(0, w, block)
     sums = np.add.reduceat(np.add.reduceat(a, rows, axis=0), cols, axis=1)
@@ -45,7 +59,7 @@ def _fit(n: np.ndarray, target_size: int) -> tuple[np.ndarray, int]:
     big = max(n.shape)
     if big > target_size:
         block = max(1, round(big / target_size))
-        return (_block_mean(n, block) if block > 1 else n), 1
+        return (block_mean(n, block, edge="average") if block > 1 else n), 1
     return n, max(1, math.ceil(target_size / big))
 
 

@@ -21,7 +21,7 @@ from ..errors import DataError, SimulationGuardError, read_failure
 from ..records import SERIES_COLUMNS, ShakeRecord, damaged_cell, parse_value, read_series
 from ..schedules import AtEnd, Every, Schedule
 from .files import atomic_rewrite, atomic_write, npy_bytes
-from .frames import render_frame, write_png
+from .frames import block_mean, render_frame, write_png
 from .movie import MovieWriter
 
 if TYPE_CHECKING:  # annotations only: the simulation pulls in the kernels
@@ -132,13 +132,13 @@ def _fmt(v) -> str:
 
 
 def downsample(n: np.ndarray, side: int = SNAPSHOT_SIDE) -> np.ndarray:
-    """Block-mean n to at most `side` pixels a side (mean keeps the mass picture)."""
+    """Block-mean n to at most `side` pixels a side (mean keeps the mass picture);
+    the ragged edge, when the block does not divide L, is left out."""
     L = n.shape[0]
     b = -(-L // side)
     if b <= 1:
         return n.astype(np.float32)
-    m = L // b * b
-    return n[:m, :m].reshape(m // b, b, m // b, b).mean(axis=(1, 3)).astype(np.float32)
+    return block_mean(n, b, edge="crop").astype(np.float32)
 
 
 class FrameWriter(Callback):
