@@ -230,8 +230,9 @@ def test_strict_json_refuses_nan():
 
 
 def test_bench_runs_and_checks_its_comparisons(tmp_path):
-    """The bench command on a tiny workload: every number is there, and both
-    comparisons (NumPy reference, batched replicas) find identical results."""
+    """The bench command on a tiny workload: every number is there, and the
+    batched replicas give identical results. The NumPy reference is the
+    tests' (tests/test_bench_reference.py): the bench says so and loads none."""
     out = tmp_path / "bench.json"
     r = tiheap("bench", "--L", "8", "--shakes", "1", "--repeats", "1", "--threads", "1",
                "--reference-L", "8", "--replicas", "3", "--replica-L", "8", "--json", str(out))
@@ -243,7 +244,8 @@ def test_bench_runs_and_checks_its_comparisons(tmp_path):
 
     assert row["L"] == 8 and row["shakes_per_s"] > 0 and row["bytes_per_site"] == BYTES_PER_SITE
     assert abs(sum(row["fraction"].values()) - 1) < 1e-9
-    assert res["reference"]["same_result"] and res["batch"]["same_result"]
+    assert res["reference"] is None and "compared bit for bit by the tests" in r.stdout
+    assert res["batch"]["same_result"]
     assert res["batch"]["R"] == 3 and res["machine"]["pass_overhead_us"] > 0
     bad = tiheap("bench", "--replicas", "-1")
     assert bad.returncode == 2 and "--replicas >= 0" in bad.stderr

@@ -169,18 +169,14 @@ def bench_L(L: int, shakes: int, repeats: int) -> dict:
     }
 
 
-def reference_ratio(L: int, shakes: int) -> dict | None:
-    """Seconds per shake of the NumPy reference (tests/reference.py) against
-    tiheap on the same workload, in the same run; None outside a checkout."""
-    ref_path = Path(__file__).resolve().parents[1] / "tests" / "reference.py"
-    if not ref_path.is_file():
-        return None
-    import importlib.util
+def reference_ratio(L: int, shakes: int, ref: object) -> dict:
+    """Seconds per shake of a NumPy reference model `ref` (the tests' oracle,
+    tests/reference.py, with its `init_layer` and `shake`) against tiheap on
+    the same workload, in the same run, and whether both give the same bits.
 
-    spec = importlib.util.spec_from_file_location("tiheap_reference", ref_path)
-    ref = importlib.util.module_from_spec(spec)
-    sys.modules["tiheap_reference"] = ref
-    spec.loader.exec_module(ref)
+    The reference is the caller's to give: it is part of the tests, which an
+    installed tiheap does not have, so the bench never loads it itself
+    (tests/test_bench_reference.py runs this comparison)."""
     from .simulation import Simulation
 
     p = workload(L, shakes)
@@ -468,16 +464,12 @@ def run_bench(Ls: list[int], shakes: int, repeats: int, arch: str,
               f"{r['avalanche_GBps']:>9.2f}  "
               + "/".join(f"{100 * x:.0f}%" for x in f), file=out, flush=True)
     if reference_L:
-        rr = reference_ratio(reference_L, min(shakes, 3))
-        result["reference"] = rr
-        if rr is None:
-            print("NumPy reference not found (tests/reference.py: run from a checkout)",
-                  file=out)
-        else:
-            print(f"vs NumPy reference at L = {rr['L']} ({rr['shakes']} shakes): tiheap "
-                  f"{rr['tiheap_s_per_shake']:.3f} s/shake, reference "
-                  f"{rr['reference_s_per_shake']:.2f} s/shake: {rr['speedup']:.0f}x; "
-                  f"identical result: {rr['same_result']}", file=out)
+        # The bitwise comparison with the NumPy reference is the tests' (the
+        # reference is their oracle and ships only with a checkout):
+        # tests/test_bench_reference.py runs reference_ratio.
+        result["reference"] = None
+        print("vs NumPy reference: compared bit for bit by the tests "
+              "(tests/test_bench_reference.py), not by an installed bench", file=out)
     if replicas:
         br = batch_ratio(replica_L, replicas, shakes)
         result["batch"] = br
