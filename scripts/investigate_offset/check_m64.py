@@ -1,8 +1,8 @@
 """m64 with rng="default" reproduces numpy_script's V series bit for bit;
 m64 with rng="hash" starts from tiheap's initial layer."""
 import numpy as np
-
 from m64 import Model64, hash_init
+
 from tiheap.baselines import numpy_script
 
 for av in ("adaptive", "limited"):

@@ -4,7 +4,6 @@ README (summary, paired differences)."""
 import glob
 
 import numpy as np
-
 from summarize import load, ms
 
 OUT = "/work/main/docs/results/offset/ensembles.npz"

@@ -7,8 +7,7 @@ from combine(Kp, 2a+1), combine(Kp, 2a+2). Every statistic below has
 expectation 0 for ideal draws (z = mean / SE).
 """
 import numpy as np
-
-from m64 import combine, hash_directions, key, U32
+from m64 import U32, combine, hash_directions, key
 
 L = 32
 seeds, shakes, bounces, npk = range(64), range(1, 5), range(3), 2

@@ -4,7 +4,6 @@ RNG: hop random numbers; INIT (default: RNG): the initial layer."""
 import sys
 
 import numpy as np
-
 from m64 import Model64
 
 out, mode, av, s0, nseed = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5])

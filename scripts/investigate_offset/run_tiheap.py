@@ -12,7 +12,7 @@ import numpy as np
 
 import tiheap.simulation as sim_mod
 from tiheap import backend
-from tiheap.params import Params, QUANTA_PER_GRAIN
+from tiheap.params import QUANTA_PER_GRAIN, Params
 from tiheap.simulation import Simulation
 
 out, s0, ns = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
