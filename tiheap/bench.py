@@ -13,13 +13,12 @@ cache; kernels/flight.py):
 * flight, per site and RK4 step, CPU schedules: read u, h, flying of one
   buffer and write them to the other (18 B); the fold reads the scatter buffer
   and the density and writes both (16 B): 34 B. The GPU schedule ("sites")
-  streams its stage fields too: stage 1 reads u, flying and writes the stage
-  flag, two accumulators and a stage velocity (18 B); stages 2 and 3 read a
-  stage velocity, u, both accumulators and the flag and write the
-  accumulators and the next velocity (29 B each); stage 4 reads the last
-  velocity, u, h, the accumulators, the flag, the scatter buffer and the
-  density and writes u, h, flying, the density and the scatter buffer (46 B):
-  122 B.
+  streams its stage fields too (RK4's nested form, no accumulators): stage 1
+  reads u, flying and writes the stage flag and a stage velocity (10 B);
+  stages 2 and 3 read a stage velocity, u and the flag and write the next
+  velocity (13 B each); stage 4 reads the last velocity, u, h, the flag, the
+  scatter buffer and the density and writes u, h, flying, the density and the
+  scatter buffer (38 B): 74 B.
 * avalanche, per site and sweep: read one density buffer, write the other:
   8 B; on the GPU a count pass reads it once more: 12 B.
 
@@ -61,7 +60,7 @@ from pathlib import Path
 
 import numpy as np
 
-FLIGHT_BYTES_PER_SITE_STEP = {"replicas": 34, "rows": 34, "sites": 122}
+FLIGHT_BYTES_PER_SITE_STEP = {"replicas": 34, "rows": 34, "sites": 74}
 AVALANCHE_BYTES_PER_SITE_SWEEP = {"replicas": 8, "rows": 8, "sites": 12}
 #: Shake windows (first, last) of the baseline comparison: the issue that asked
 #: for it timed shakes 6-15 at L = 128 and 2-4 at L = 512.
