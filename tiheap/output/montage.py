@@ -44,7 +44,7 @@ import numpy as np
 
 from .colormap import colorize
 from .font import draw_text, text_size
-from .frames import BACKGROUND, TEXT_COLOR, _block_mean, _ceil_to, render_frame
+from .frames import BACKGROUND, TEXT_COLOR, _ceil_to, block_mean, render_frame
 from .movie import MovieWriter
 
 __all__ = ["FPS_RUN", "FPS_SWEEP", "MAX_WIDTH", "TILE_MAX", "MontageLayout", "fit_tile",
@@ -139,7 +139,7 @@ def fit_tile(a: np.ndarray, tile: int) -> np.ndarray:
         raise ValueError(f"expected a non-empty 2-D field, got shape {f.shape}")
     side = max(f.shape)
     if side > tile:
-        f = _block_mean(f, math.ceil(side / tile))
+        f = block_mean(f, math.ceil(side / tile), edge="average")
     h, w = f.shape
     return f[(np.arange(tile) * h) // tile][:, (np.arange(tile) * w) // tile]
 
