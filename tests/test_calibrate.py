@@ -111,6 +111,7 @@ def test_targets_file_errors_are_one_line(tmp_path):
     assert t == [Target("k0", 6.8, 0.3, 12.0)] and mp == tmp_path / "m.json"
 
 
+@pytest.mark.slow  # 30 s of real runs; the synthetic-map tests above stay in the default suite
 def test_recovers_a_known_reading_from_real_runs_at_small_L():
     """The model itself, at L = 32: a 3 x 3 map (nbar 0.8, 1, 1.2; xi 4, 6, 9; 3 seeds)
     and targets measured at nbar = 1, xi = 6 on 8 seeds the map did not use. The known

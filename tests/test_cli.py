@@ -253,6 +253,7 @@ def test_bench_runs_and_checks_its_comparisons(tmp_path):
     assert bad.returncode == 2 and "--threads >= 1" in bad.stderr
 
 
+@pytest.mark.slow  # a minute of bench processes; test_bench_runs_and_checks_its_comparisons stays
 def test_bench_baselines_and_thread_scaling_without_numba(tmp_path):
     """`bench --baselines --threads 1 2` where numba cannot be imported: the
     equal-dt table comes first, the step study's gain after it under its own

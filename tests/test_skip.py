@@ -30,9 +30,14 @@ def _fields(s):
 
 
 # ("rows", 5) and ("rows", 3): uneven blocks, the same code path as 8 and 6 with a
-# ragged last block; slow (-m slow) to keep the default suite inside its budget.
-@pytest.mark.parametrize("schedule,blocks", [("replicas", 8), ("rows", 8),
-                                             pytest.param("rows", 5, marks=pytest.mark.slow)])
+# ragged last block; ("replicas", 8) runs the same _block code one block after
+# another; all three slow (-m slow) to keep the default suite inside its budget.
+SLOW = pytest.mark.slow
+
+
+@pytest.mark.parametrize("schedule,blocks", [pytest.param("replicas", 8, marks=SLOW),
+                                             ("rows", 8),
+                                             pytest.param("rows", 5, marks=SLOW)])
 def test_flight_steps_same_bits_with_and_without_skipping(schedule, blocks):
     """After every launch of RK4 steps the whole flight state (h and u bits, flags,
     quanta, both scatter buffers, bounce counters) is the same with skipping on
@@ -65,9 +70,12 @@ def test_flight_steps_same_bits_with_and_without_skipping(schedule, blocks):
         _state.release(off)
 
 
-@pytest.mark.parametrize("schedule,blocks", [("replicas", 6), ("rows", 6),
-                                             pytest.param("rows", 3, marks=pytest.mark.slow)])
-@pytest.mark.parametrize("skip", [True, False])
+# Skipping off is the code path test_reference checks in every schedule: slow here.
+@pytest.mark.parametrize("schedule,blocks,skip", [
+    ("replicas", 6, True), ("rows", 6, True),
+    pytest.param("rows", 3, True, marks=SLOW),
+    pytest.param("replicas", 6, False, marks=SLOW), pytest.param("rows", 6, False, marks=SLOW),
+    pytest.param("rows", 3, False, marks=SLOW)])
 def test_shakes_match_reference_with_and_without_skipping(schedule, blocks, skip):
     """Whole shakes, skipping on or off, bit for bit against the reference."""
     p = small_params(24, gamma=11.0, delta=0.4, seed=8)
