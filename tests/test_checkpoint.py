@@ -65,7 +65,8 @@ def assert_same_run(a: Path, b: Path) -> None:
     assert ta == ["k", *map(str, range(41))], "timing rows duplicated or missing"
 
 
-@pytest.mark.parametrize("trial", range(2))
+# A second kill at another moment: slow (-m slow), to keep the default suite in budget.
+@pytest.mark.parametrize("trial", [0, pytest.param(1, marks=pytest.mark.slow)])
 def test_sigkill_and_resume_is_bit_identical(tmp_path, reference_run, trial):
     # A random moment mid-run; on a loaded machine the rest of the run can
     # finish within that moment, so a try that comes too late is made again

@@ -162,6 +162,7 @@ def test_sweep_on_a_cluster_by_address_logs_lines(tmp_path: Path, cluster: Clust
     assert "\r" not in err  # no bar drawn into a log
 
 
+@pytest.mark.slow  # the same sweep as by address, through a scheduler file (~20 s)
 def test_sweep_on_a_cluster_by_scheduler_file(tmp_path: Path, cluster: Cluster) -> None:
     spec = _spec(tmp_path / "file.toml", "gamma = [7.0, 8.0]\nseeds = 1", shakes=6)
     out, err = _finish(_sweep(spec, str(cluster.file)), cluster)

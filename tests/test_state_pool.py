@@ -39,6 +39,7 @@ def test_pool_evicts_oldest_beyond_its_budget_and_keeps_the_last():
     assert out.split()[-1] == "ok"
 
 
+@pytest.mark.slow  # six lattices built and evicted (~25 s); the order and reuse tests stay
 def test_evicted_memory_is_given_back_and_runs_after_eviction_keep_their_bits():
     """Six States of ~50 MB each, released with no budget: resident memory
     grows by about one or two of them, not six (without trees of their own Taichi

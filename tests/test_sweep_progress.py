@@ -195,6 +195,7 @@ def test_task_reporter_is_a_no_op_outside_a_worker(monkeypatch) -> None:
     assert [m["done"] for _, m in worker.events] == [0, 1, 2]
 
 
+@pytest.mark.slow  # a real Dask sweep (~20 s); the reporter unit tests stay
 def test_tasks_report_progress_before_they_end(tmp_path: Path, monkeypatch) -> None:
     """A real sweep (one spawned worker): a batch of 2 runs and a run alone,
     each reporting at every shake (REPORT_EVERY_S = 0, read by the driver),
