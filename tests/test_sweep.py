@@ -533,7 +533,11 @@ def test_auto_batches_after_the_first_task_are_cut_at_its_measured_speed(
     res = run_sweep(spec, scheduler=client, progress=False)
     assert res.ok and len(res.done) == 8
     batches = sorted(s["batch"] for s in res.summaries.values())
-    assert batches.count(1) == 2 and min(batches[2:]) >= 2, batches  # 2 slots: 2 first
+    # 2 slots: the first 2 tasks are cut at the prior (1 run each); a slot that frees
+    # before a measurement has arrived gets one more prior-cut run (timing-dependent,
+    # seen under xdist: 4 alone); once a task has reported, the rest are batched.
+    alone = batches.count(1)
+    assert 2 <= alone < 8 and min(batches[alone:]) >= 2, batches
 
 
 def test_auto_batching_says_once_when_the_worker_count_cannot_be_read() -> None:
