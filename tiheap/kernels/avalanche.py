@@ -25,10 +25,9 @@ replica relaxes the same way whichever other replicas share the launch.
 
 import taichi as ti
 
+from .flight import TASK_SPAN
 from .hop import INV_Q
 from .lattice import periodic
-
-TASK_SPAN = 512  # as flight.TASK_SPAN
 
 
 @ti.func
