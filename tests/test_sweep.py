@@ -525,10 +525,10 @@ def test_auto_batches_after_the_first_task_are_cut_at_its_measured_speed(
     cuts every run into a task of its own) sizes only the first task per worker
     slot; the rest are cut at the speed the first finished task measured on
     the workers, which puts them back into batches (before: 8 tasks of 1)."""
-    from tiheap.sweep import runner
+    from tiheap.sweep import plan
 
-    monkeypatch.setattr(runner._progress, "SITE_SHAKE_S", 1000.0)
-    monkeypatch.setattr(runner, "BATCH_BUDGET_S", 1e4)
+    monkeypatch.setattr(plan._progress, "SITE_SHAKE_S", 1000.0)
+    monkeypatch.setattr(plan, "BATCH_BUDGET_S", 1e4)
     spec = small_spec(tmp_path, "measured", axes="gamma = [6.0, 9.0]\nseeds = 4")
     res = run_sweep(spec, scheduler=client, progress=False)
     assert res.ok and len(res.done) == 8
@@ -541,9 +541,9 @@ def test_auto_batches_after_the_first_task_are_cut_at_its_measured_speed(
 
 
 def test_auto_batching_says_once_when_the_worker_count_cannot_be_read() -> None:
-    """runner._slots: "auto" fills the cluster's workers; when the scheduler does
+    """cluster.slots: "auto" fills the cluster's workers; when the scheduler does
     not say how many (or has none yet), one slot is assumed and said, once."""
-    from tiheap.sweep import runner
+    from tiheap.sweep import cluster
 
     class Client:
         def __init__(self, workers) -> None:
@@ -555,11 +555,11 @@ def test_auto_batching_says_once_when_the_worker_count_cannot_be_read() -> None:
             return {"workers": self.workers}
 
     notes: list[str] = []
-    assert runner._slots(Client(None), "auto", notes.append) == 1
+    assert cluster.slots(Client(None), "auto", notes.append) == 1
     assert len(notes) == 1 and "cannot read the scheduler's worker count" in notes[0]
     assert "assumes one worker slot" in notes[0] and "\n" not in notes[0]
-    assert runner._slots(Client({}), "auto", notes.append) == 1
+    assert cluster.slots(Client({}), "auto", notes.append) == 1
     assert len(notes) == 2 and "no worker yet" in notes[1]
-    assert runner._slots(Client({"a": {}, "b": {}, "c": {}}), "auto", notes.append) == 3
-    assert runner._slots(Client(None), 4, notes.append) == 1  # an explicit size needs no count
+    assert cluster.slots(Client({"a": {}, "b": {}, "c": {}}), "auto", notes.append) == 3
+    assert cluster.slots(Client(None), 4, notes.append) == 1  # an explicit size needs no count
     assert len(notes) == 2

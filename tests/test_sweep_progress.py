@@ -1,7 +1,7 @@
 """What a sweep's driver shows (tiheap.progress.SweepProgress), how tasks
 report their progress (progress.TaskReporter), how it reads --scheduler
-(runner.client_kwargs) and how "auto" batches are bounded in time
-(runner.bound_batches). Mostly no Dask cluster, no Taichi: a fake clock, a
+(cluster.client_kwargs) and how "auto" batches are bounded in time
+(plan.bound_batches). Mostly no Dask cluster, no Taichi: a fake clock, a
 fake worker and a text stream; one test runs a small sweep on an embedded
 LocalCluster to see the reports arrive while tasks run. The lines of a real
 sweep without a terminal are checked in tests/test_cluster.py."""
@@ -16,7 +16,8 @@ import pytest
 from tiheap import progress as pg
 from tiheap.errors import UserError
 from tiheap.params import Params
-from tiheap.sweep.runner import bound_batches, client_kwargs
+from tiheap.sweep.cluster import client_kwargs
+from tiheap.sweep.plan import bound_batches
 from tiheap.sweep.spec import RunSpec
 
 
@@ -282,7 +283,7 @@ def test_bound_batches_cuts_long_batches_only() -> None:
 def test_bound_batches_at_a_measured_speed_and_what_a_task_measured() -> None:
     """After the first task, batches are cut at the speed it measured (with
     its threads, so not divided again), not at the prior SITE_SHAKE_S."""
-    from tiheap.sweep.runner import _measured_cost
+    from tiheap.sweep.plan import measured_cost
 
     runs = _runs(64, 128, 200)
     # Measured 4x faster than the prior: 4x the runs per task.
@@ -294,9 +295,9 @@ def test_bound_batches_at_a_measured_speed_and_what_a_task_measured() -> None:
     group = _runs(3, 16, 10)
     work = 3 * 10 * 16 * 16
     outs = [{"status": "written", "wall_s": w} for w in (1.0, 2.0, 3.0)]  # since task start
-    assert _measured_cost(group, outs) == 3.0 / work
+    assert measured_cost(group, outs) == 3.0 / work
     outs[0] = {"status": "exists", "wall_s": 0.0}  # not simulated: not work
-    assert _measured_cost(group, outs) == 3.0 / (work * 2 / 3)
-    assert _measured_cost(group, [{"status": "exists", "wall_s": 0.0}] * 3) is None
-    assert _measured_cost(group, outs[:2] + [{"run_id": "r2", "error": "x"}]) is None
-    assert _measured_cost(group, [o | {"batch_error": "x"} for o in outs]) is None
+    assert measured_cost(group, outs) == 3.0 / (work * 2 / 3)
+    assert measured_cost(group, [{"status": "exists", "wall_s": 0.0}] * 3) is None
+    assert measured_cost(group, outs[:2] + [{"run_id": "r2", "error": "x"}]) is None
+    assert measured_cost(group, [o | {"batch_error": "x"} for o in outs]) is None

@@ -1,74 +1,50 @@
-"""Run every point of a sweep on Dask distributed, resumably.
+"""Run every point of a sweep on Dask distributed, resumably: the driver.
 
-The driver (this module) parses the spec, prepares the store, submits one
-task per run that is not complete yet, or per batch of compatible small runs
-(see `grouping`; "auto" batches are also cut to about BATCH_BUDGET_S of
-work, so that a kill loses little), and follows them (`tiheap.progress`: a
-bar on a terminal, lines in logs). Workers compute and write their own
-groups (see `task` and `store`), so the driver holds no results and can be
-killed at any time: running the same command again skips what is complete
-and redoes the rest.
+`run_sweep` checks its arguments, locks and prepares the store (`lock`,
+`store`: runs whose group is complete are skipped, damaged ones set aside),
+then submits one task per run that is not complete yet, or per batch of
+compatible small runs (`plan`: which tasks, cut to about
+`plan.BATCH_BUDGET_S` of work with "auto" batching so that a kill loses
+little), resubmits a failed run alone up to `retries` times, and follows the
+tasks (`tiheap.progress`: a bar on a terminal, lines in logs). Workers
+compute and write their own groups (see `task` and `store`), so the driver
+holds no results and can be killed at any time: running the same command
+again skips what is complete and redoes the rest.
 
-By default an embedded `LocalCluster` of single-threaded worker processes is
-started; `scheduler=` connects to a running cluster instead (an address such
-as ``tcp://host:8786`` or a scheduler file, as dask-jobqueue or
-``dask scheduler --scheduler-file`` write).
+The cluster is `cluster`'s: by default an embedded `LocalCluster` of
+single-threaded worker processes; `scheduler=` connects to a running one
+instead (an address such as ``tcp://host:8786`` or a scheduler file, as
+dask-jobqueue or ``dask scheduler --scheduler-file`` write). The names that
+lived here before the split (`DASK_CONFIG`, `WORKER_ENV`, `local_cluster`,
+`client_kwargs`, `bound_batches`, `BATCH_BUDGET_S`) are re-exported; set
+`plan.BATCH_BUDGET_S`, not this module's copy, to change the budget.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
-import os
-import sys
 import time
 import uuid
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from .. import progress as _progress
 from ..errors import UserError
+from . import cluster as _cluster
+from . import plan as _plan
 from . import store as _store
+from .cluster import DASK_CONFIG, WORKER_ENV, client_kwargs, local_cluster
 from .lock import StoreLock
+from .plan import BATCH_BUDGET_S, bound_batches
 from .spec import RunSpec, SweepSpec, load_spec
 
+__all__ = ["BATCH_BUDGET_S", "DASK_CONFIG", "LOCK_CHECK_S", "WORKER_ENV", "RunFailure",
+           "SweepResult", "bound_batches", "client_kwargs", "default_store", "local_cluster",
+           "run_sweep"]
+
 logger = logging.getLogger("tiheap.sweep")
-
-#: Environment of the worker processes of the embedded cluster: no version
-#: check, no banner, single-threaded BLAS. The Taichi thread count is not set
-#: here: each task passes `threads` to ti.init (cpu_max_num_threads), which
-#: also works on clusters whose environment we do not control, and Taichi
-#: prints a warning on every worker when TI_CPU_MAX_NUM_THREADS (or
-#: TI_LOG_LEVEL) is set as well.
-WORKER_ENV = {
-    "TI_SKIP_VERSION_CHECK": "ON",
-    "ENABLE_TAICHI_HEADER_PRINT": "False",
-    "OMP_NUM_THREADS": "1",
-    "OPENBLAS_NUM_THREADS": "1",
-    "MKL_NUM_THREADS": "1",
-}
-
-#: Dask settings for the whole sweep. Worker processes must be *spawned*:
-#: Taichi can hang in a process forked after it started. "spawn" is
-#: distributed's default, set here explicitly so that a user's dask config
-#: cannot change it (the nanny also uses it when it restarts a dead worker,
-#: hence for the whole sweep, not only at start-up).
-DASK_CONFIG = {
-    "distributed.worker.multiprocessing-method": "spawn",
-    "distributed.worker.daemon": True,
-}
-
-#: batch = "auto" cuts a batch whose estimated work (runs x shakes x L^2 x
-#: the cost of a site-shake) is above this many seconds into nearly equal
-#: smaller ones: a killed worker or driver loses at most about this much work
-#: per worker (on the CPU; GPU tasks are not cut). Batching still pays at a
-#: few runs per task. The cost is the one the first finished task measured on
-#: the workers (its wall time, compile included, over its site-shakes): the
-#: driver submits one task per worker slot, cut at the prior
-#: progress.SITE_SHAKE_S / threads, and cuts the rest once one has finished.
-BATCH_BUDGET_S = 180.0
 
 #: While tasks run, the driver checks at least this often (seconds) that its
 #: store lock was not taken over (`StoreLock.check`); if it was, it cancels
@@ -157,7 +133,7 @@ def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None
     (cancelling its queued tasks).
     """
     t0 = time.perf_counter()
-    _check_not_spawned_child()
+    _cluster.check_not_spawned_child()
     if isinstance(spec_path, SweepSpec):
         spec = spec_path
         if store is None:
@@ -173,30 +149,15 @@ def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None
         raise UserError(str(e)) from None
     if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
         raise UserError(f"retries must be an integer >= 0, got {retries!r}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 1):
-        raise UserError(f"workers must be a positive integer, got {workers!r}")
-    if workers is not None and scheduler is not None:
-        raise UserError("workers applies to the embedded local cluster; with a scheduler, "
-                        "size the cluster itself (e.g. cluster.scale(N))")
-    if isinstance(scheduler, str | os.PathLike):
-        client_kwargs(scheduler)  # a bad name is bad input: say so before any work
+    _cluster.check_cluster_args(workers, scheduler)
 
     runs = spec.runs()
     # lock.check() before each write of the driver: one whose lock was taken
     # over stops there (LockLost, one line), the other driver carries on.
     with StoreLock(store_path, "sweep") as lock:
-        lock.check()
-        _store.init_store(store_path, spec.to_dict(), spec.axes, spec.base_params,
-                          {r.run_id: r.coords for r in runs})
-        result = SweepResult(store=store_path, total=len(runs))
-        checks = _store.check_runs(store_path, [r.run_id for r in runs], full=verify)
-        for rid, (status, reason) in checks.items():
-            if status in (_store.PARTIAL, _store.DAMAGED):
-                lock.check()
-                result.damaged[rid] = (reason, _store.set_aside(store_path, rid, reason))
-        result.skipped = [r.run_id for r in runs if checks[r.run_id][0] == _store.COMPLETE]
-        todo = [r for r in runs if checks[r.run_id][0] != _store.COMPLETE]
+        result = _prepare_store(spec, runs, store_path, verify, lock)
+        skipped = set(result.skipped)
+        todo = [r for r in runs if r.run_id not in skipped]
         if todo:
             import dask
 
@@ -210,19 +171,21 @@ def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None
     return result
 
 
-def _check_not_spawned_child() -> None:
-    """Worker processes are spawned: they re-import the driver's main script.
-
-    A script that calls run_sweep at top level would then start a cluster in
-    every worker; stop that with a clear message instead of a nanny traceback.
-    """
-    import multiprocessing
-
-    if multiprocessing.parent_process() is not None and \
-            getattr(sys.modules.get("__main__"), "__name__", "") == "__mp_main__":
-        raise RuntimeError("run_sweep was called while a worker process imported the main "
-                           "script; call it under `if __name__ == \"__main__\":` (worker "
-                           "processes are spawned, which re-imports the main module)")
+def _prepare_store(spec: SweepSpec, runs: list[RunSpec], store_path: Path, verify: bool,
+                   lock: StoreLock) -> SweepResult:
+    """Create (or check) the store under `lock`, set aside the groups that are
+    there but not complete, and say which runs are complete already."""
+    lock.check()
+    _store.init_store(store_path, spec.to_dict(), spec.axes, spec.base_params,
+                      {r.run_id: r.coords for r in runs})
+    result = SweepResult(store=store_path, total=len(runs))
+    checks = _store.check_runs(store_path, [r.run_id for r in runs], full=verify)
+    for rid, (status, reason) in checks.items():
+        if status in (_store.PARTIAL, _store.DAMAGED):
+            lock.check()
+            result.damaged[rid] = (reason, _store.set_aside(store_path, rid, reason))
+    result.skipped = [r.run_id for r in runs if checks[r.run_id][0] == _store.COMPLETE]
+    return result
 
 
 def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: SweepResult,
@@ -230,7 +193,6 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
              report_every: float, lock: StoreLock | None = None) -> None:
     from distributed import as_completed
 
-    from .grouping import group_runs
     from .task import run_batch, run_one
 
     token = uuid.uuid4().hex[:8]
@@ -252,12 +214,12 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
 
     with contextlib.ExitStack() as stack:
         stack.callback(prog.close)
-        client = _client(stack, scheduler, workers, len(todo))
-        _warn_threads(client, note)
+        client = _cluster.connect(stack, scheduler, workers, len(todo))
+        _cluster.warn_threads(client, note)
         if mode != "none":
             client.subscribe_topic(topic, lambda event: prog.event(event[1]))
             stack.callback(_quietly, client.unsubscribe_topic, topic)
-            link = _dashboard(client)
+            link = _cluster.dashboard(client)
             if link:
                 prog.note(f"tiheap sweep: Dask dashboard at {link}")
 
@@ -294,6 +256,7 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
         def finished(fut: Any) -> None:
             group, attempt = meta.pop(fut.key)
             prog.task_done(fut.key)
+            outcomes = None
             if fut.status == "finished":
                 outcomes = fut.result()
                 outcomes = outcomes if len(group) > 1 else [outcomes]
@@ -309,33 +272,22 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
                 for run in group:
                     failed(run, attempt, error, tb)
             fut.release()
-            if held:  # the first wave: cut the rest at the speed measured here
-                cost = _measured_cost(group, outcomes) if fut.status == "finished" else None
-                if cost is not None or pending.is_empty():
-                    cut = bound_batches(_merge_held(held), BATCH_BUDGET_S, spec.threads or 1,
-                                        site_shake_s=cost)
-                    held.clear()
-                    for g in cut:
-                        pending.add(submit(g, 1))
-                else:  # nothing measured: keep this slot busy with a piece cut by the prior
-                    pending.add(submit(held.pop(0)[1], 1))
+            # The first wave: the rest, cut at the speed measured here (retries
+            # above are pending already, so the cluster is idle only without them).
+            for g in plan.after(group, outcomes, idle=pending.is_empty()):
+                pending.add(submit(g, 1))
 
         # Tasks run one at a time per worker process (see task), whatever its
         # thread count: the worker count is what "auto" fills.
-        slots = _slots(client, spec.batch, note)
-        tasks = group_runs(todo, spec.batch, slots, arch=spec.arch)
-        held: list[tuple[int, list[RunSpec]]] = []  # (group, runs): cut again when measured
-        if spec.batch == "auto" and spec.arch == "cpu":
-            pieces = [(i, g) for i, group in enumerate(tasks)
-                      for g in bound_batches([group], BATCH_BUDGET_S, spec.threads or 1)]
-            tasks, held = [g for _, g in pieces[:slots]], pieces[slots:]
-        n_tasks = len(tasks) + len(held)
+        plan = _plan.BatchPlan(todo, spec.batch, spec.arch, spec.threads,
+                               _cluster.slots(client, spec.batch, note))
+        n_tasks = plan.n_tasks
         prog.note(f"tiheap sweep: {len(todo)} of {result.total} runs to do, in {n_tasks}"
-                  f"{' or more' if held else ''} task{'s' if n_tasks != 1 else ''}, into "
-                  f"{store_path}")
+                  f"{' or more' if plan.held else ''} task{'s' if n_tasks != 1 else ''}, "
+                  f"into {store_path}")
         if lock is not None:
             lock.check()
-        pending = as_completed([submit(g, 1) for g in tasks])
+        pending = as_completed([submit(g, 1) for g in plan.first])
         checked = time.monotonic()
         try:
             while not pending.is_empty():
@@ -356,98 +308,6 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
             raise
 
 
-def bound_batches(tasks: list[list[RunSpec]], budget_s: float, threads: int = 1,
-                  site_shake_s: float | None = None) -> list[list[RunSpec]]:
-    """Cut every task whose estimated work is above `budget_s` seconds into
-    nearly equal tasks that are not (a single run is never cut).
-
-    The estimate is runs x shakes x L^2 x `site_shake_s`, the seconds per
-    site-shake a task measured (with its threads); before any measurement
-    (None) the prior `progress.SITE_SHAKE_S` / threads, a CPU figure. Order
-    is kept.
-    """
-    if site_shake_s is None:
-        site_shake_s = _progress.SITE_SHAKE_S / max(1, threads)
-    out: list[list[RunSpec]] = []
-    for group in tasks:
-        p = group[0].params
-        per_run = p.shakes * p.L * p.L * site_shake_s
-        size = max(1, int(budget_s // per_run)) if per_run > 0 else len(group)
-        n = -(-len(group) // size)
-        bounds = [round(i * len(group) / n) for i in range(n + 1)]
-        out.extend(group[a:b] for a, b in zip(bounds, bounds[1:], strict=False))
-    return out
-
-
-def _measured_cost(group: list[RunSpec], outcomes: list[dict[str, Any]]) -> float | None:
-    """Seconds per site-shake of one finished task: its wall time (the last
-    run's `wall_s`, counted from the task's start) over the site-shakes it
-    simulated; None when nothing ran or the task failed (a batch that failed
-    ran its runs again alone, which says nothing of a batch's speed)."""
-    if any("error" in o or "batch_error" in o for o in outcomes):
-        return None
-    work = sum(r.params.shakes * r.params.L ** 2
-               for r, o in zip(group, outcomes, strict=True) if o.get("status") != "exists")
-    wall = max((float(o.get("wall_s", 0.0)) for o in outcomes), default=0.0)
-    return wall / work if work > 0 and wall > 0 else None
-
-
-def _merge_held(held: list[tuple[int, list[RunSpec]]]) -> list[list[RunSpec]]:
-    """The held pieces put back together by the group they were cut from."""
-    groups: dict[int, list[RunSpec]] = {}
-    for i, runs in held:
-        groups.setdefault(i, []).extend(runs)
-    return list(groups.values())
-
-
-def _quietly(fn: Any, *args: Any) -> None:
-    with contextlib.suppress(Exception):
-        fn(*args)
-
-
-def _dashboard(client: Any) -> str | None:
-    """The scheduler's dashboard address, if it serves one: its HTTP port
-    answers 404 unless bokeh is installed where the scheduler runs."""
-    with contextlib.suppress(Exception):
-        if client.scheduler_info().get("services", {}).get("dashboard") and \
-                client.run_on_scheduler(_has_bokeh):
-            return client.dashboard_link
-    return None
-
-
-def _has_bokeh() -> bool:
-    """Run on the scheduler: whether it can draw the dashboard."""
-    import importlib.util
-
-    return importlib.util.find_spec("bokeh") is not None
-
-
-def _slots(client: Any, batch: int | str, note: Callable[[str], None]) -> int:
-    """How many tasks the cluster runs at once (its workers), for "auto" batching.
-
-    When the scheduler does not say (or has no worker yet), one slot is assumed,
-    and with "auto" batching the driver says so, once: the batches are then as
-    large as "auto" allows, and the work may spread over fewer workers than
-    there are.
-    """
-    info = _workers(client)
-    n = len(info) if info is not None else 0
-    if n < 1 and batch == "auto":
-        why = ("cannot read the scheduler's worker count" if info is None else
-               "the scheduler has no worker yet")
-        note(f"tiheap sweep: {why}; \"auto\" batching assumes one worker slot (large "
-             f"batches, possibly fewer tasks than workers; set [run] batch to choose)")
-    return max(1, n)
-
-
-def _workers(client: Any) -> dict | None:
-    """The scheduler's view of its workers, or None if it cannot be read."""
-    try:
-        return client.scheduler_info()["workers"]
-    except Exception:
-        return None
-
-
 def _describe(fut: Any) -> tuple[str, str]:
     """The error of a failed future as one line, plus its traceback text."""
     import traceback as _tb
@@ -463,71 +323,6 @@ def _describe(fut: Any) -> tuple[str, str]:
     return f"{type(exc).__name__}: {text}", tb
 
 
-def local_cluster(n_workers: int) -> Any:
-    """The embedded cluster: `n_workers` single-threaded, spawned worker processes.
-
-    Call inside ``dask.config.set(DASK_CONFIG)`` (run_sweep does) so that
-    workers are spawned, also when the nanny restarts one. No dashboard; the
-    scheduler's HTTP endpoint takes a free local port (by default it tries
-    8787 and warns when another cluster holds it).
-    """
-    from distributed import LocalCluster
-
-    return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                        env=dict(WORKER_ENV), dashboard_address=None,
-                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-                        silence_logs=logging.ERROR)
-
-
-def client_kwargs(scheduler: str | os.PathLike[str]) -> dict[str, Any]:
-    """The `distributed.Client` keywords for a scheduler named by text: the
-    one rule of every command that takes ``--scheduler``.
-
-    An existing file is a scheduler file (as ``dask scheduler
-    --scheduler-file`` and dask-jobqueue's ``write_scheduler_file`` write
-    them), whatever its name; otherwise text with ``://`` or of the form
-    ``host:port`` is an address. Anything else is a `UserError`. A timeout of
-    30 s applies to connecting.
-    """
-    text = os.fspath(scheduler).strip()
-    if text and Path(text).is_file():
-        return {"scheduler_file": text, "timeout": "30s"}
-    host, _, port = text.rpartition(":")
-    if "://" in text or (host and port.isdigit()):
-        return {"address": text, "timeout": "30s"}
-    raise UserError(f"scheduler {text!r} is neither an address (tcp://host:8786) nor an "
-                    f"existing scheduler file")
-
-
-def _client(stack: contextlib.ExitStack, scheduler: Any, workers: int | None,
-            n_runs: int) -> Any:
-    """A Client on the embedded cluster or on the one `scheduler` names."""
-    from distributed import Client
-    from distributed.deploy import Cluster
-
-    if scheduler is None:
-        n = workers or max(1, min(os.cpu_count() or 1, n_runs))
-        cluster = stack.enter_context(local_cluster(n))
-        return stack.enter_context(Client(cluster))
-    if isinstance(scheduler, Client):
-        return scheduler
-    if isinstance(scheduler, Cluster):
-        return stack.enter_context(Client(scheduler))
-    kwargs = client_kwargs(scheduler)
-    try:
-        return stack.enter_context(Client(**kwargs))
-    except OSError as e:
-        raise UserError(f"cannot connect to the dask scheduler {scheduler}: {e}") from None
-
-
-def _warn_threads(client: Any, note: Any) -> None:
-    """Taichi is not thread-safe: tasks are serialised per process (see task),
-    so workers with several threads waste them. Say so once."""
-    info = _workers(client)
-    if info is None:
-        return
-    if not info:
-        note("tiheap sweep: no workers connected yet; tasks wait for them")
-    elif any(w.get("nthreads", 1) > 1 for w in info.values()):
-        note("tiheap sweep: some workers have several threads; runs are serialised per "
-             "process (Taichi is not thread-safe): start workers with --nthreads 1")
+def _quietly(fn: Any, *args: Any) -> None:
+    with contextlib.suppress(Exception):
+        fn(*args)
