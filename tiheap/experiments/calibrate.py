@@ -212,6 +212,20 @@ def _interp(nb: np.ndarray, lx: np.ndarray, grid: np.ndarray, fn: np.ndarray,
         return np.where(den >= MIN_WEIGHT, num / den, np.nan)
 
 
+def _map_grid(idx: dict[tuple[float, float], dict[str, Any]], xis: np.ndarray,
+              nbs: np.ndarray, t: Target, depin: dict | None) -> tuple[np.ndarray, np.ndarray]:
+    """(value, error) of `t` at every (xi, nbar) of the map's rectangle, each of
+    shape (xis, nbs): NaN and 0 where the map has no point."""
+    val = np.full((xis.size, nbs.size), np.nan)
+    err = np.zeros_like(val)
+    for i, xi in enumerate(xis):
+        for j, nb in enumerate(nbs):
+            p = idx.get((xi, nb))
+            if p is not None:
+                val[i, j], err[i, j] = _point_value(p, t, depin)
+    return val, err
+
+
 def calibrate(targets: Sequence[Target], m: dict[str, Any],
               depinning: dict[float, list[dict[str, Any]]] | None = None) -> Calibration:
     """Fit (nbar, xi) to the targets on map `m` (map.json's content); module docstring."""
@@ -231,13 +245,7 @@ def calibrate(targets: Sequence[Target], m: dict[str, Any],
     gmax = max(r["gamma"] for p in pts for r in p["gammas"])
     fields: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for t in targets:
-        val = np.full((xis.size, nbs.size), np.nan)
-        err = np.zeros_like(val)
-        for i, xi in enumerate(xis):
-            for j, nb in enumerate(nbs):
-                p = idx.get((xi, nb))
-                if p is not None:
-                    val[i, j], err[i, j] = _point_value(p, t, depinning)
+        val, err = _map_grid(idx, xis, nbs, t, depinning)
         if t.name == "gamma_c":
             val = np.where(np.isnan(val), gmax, val)  # censored: "above gmax"
             cens = np.array([[idx.get((xi, nb), {}).get("answers", {}).get("gamma_c", {})
@@ -276,18 +284,12 @@ def calibrate(targets: Sequence[Target], m: dict[str, Any],
     for name in ANSWERS:
         if name in given:
             continue
-        t = Target(name, 0.0, 1.0)
-        val = np.full((xis.size, nbs.size), np.nan)
-        err = np.zeros_like(val)
-        for a, xi in enumerate(xis):
-            for b, nb in enumerate(nbs):
-                p = idx.get((xi, nb))
-                if p is not None:
-                    val[a, b], err[a, b] = _point_value(p, t, depinning)
-        v = _interp(nbs, lx, val, fn, flx)[i, j]
+        val, err = _map_grid(idx, xis, nbs, Target(name, 0.0, 1.0), depinning)
+        vf = _interp(nbs, lx, val, fn, flx)
+        v = vf[i, j]
         e = _interp(nbs, lx, np.nan_to_num(err), fn, flx)[i, j]
         inside = np.isfinite(chi2) & (chi2 <= cmin + DCHI2["1sigma"])
-        vr = _interp(nbs, lx, val, fn, flx)[inside]
+        vr = vf[inside]
         vr = vr[np.isfinite(vr)]
         predicted[name] = {"value": float(v) if np.isfinite(v) else None,
                            "err": float(e) if np.isfinite(v) else None,
