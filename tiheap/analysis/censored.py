@@ -72,6 +72,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .ensemble import _HI, _LO, _pct
+from .per_gamma import by_gamma, onset_values
 
 __all__ = [
     "CENSORED_CHANGE_DEFINITION",
@@ -148,11 +149,6 @@ class OnsetSurvival:
     frac_flat_se: float
 
 
-def _clean(k0: Sequence[float | None]) -> np.ndarray:
-    return np.array([math.nan if (v is None or not np.isfinite(v)) else float(v) for v in k0],
-                    dtype=np.float64)
-
-
 def _spread(lk: np.ndarray) -> float:
     """IQR of the finite entries (nearest rank); NaN with fewer than _MIN_GREW."""
     v = lk[np.isfinite(lk)]
@@ -174,7 +170,7 @@ def onset_survival(k0: Sequence[float | None], K: float | Sequence[float]) -> On
     shakes each run was followed for (one number, or one per run). A flat run
     is censored at its K. k0 and K must be > 0.
     """
-    v = _clean(k0)
+    v = onset_values(k0)
     n = int(v.size)
     if n == 0:
         raise ValueError("need at least one run")
@@ -408,16 +404,8 @@ def onset_censored_change(
 ) -> CensoredChange:
     """gamma_c from per-run onsets k0 at each gamma, runs that never grew (None,
     NaN or inf) censored at K (CENSORED_CHANGE_DEFINITION). Needs >= 4 gammas."""
-    g = np.asarray(gammas, dtype=np.float64).ravel()
-    if g.size != len(k0_by_gamma):
-        raise ValueError("one list of onsets per gamma is needed")
-    if g.size < 4:
-        raise ValueError("a change point needs at least 4 gammas")
-    order = np.argsort(g, kind="stable")
-    g = g[order]
-    if np.any(np.diff(g) <= 0):
-        raise ValueError("gammas must be distinct")
-    runs = [_clean(k0_by_gamma[i]) for i in order]
+    g, order = by_gamma(gammas, k0_by_gamma, "list of onsets", min_gammas=4, distinct=True)
+    runs = [onset_values(k0_by_gamma[i]) for i in order]
     if any(r.size < 2 for r in runs):
         raise ValueError("every gamma needs at least 2 runs")
     surv = tuple(onset_survival(list(r), K) for r in runs)
@@ -534,18 +522,15 @@ def growth_breakdown(gammas: ArrayLike, k: ArrayLike | None, V_by_gamma: Sequenc
     """
     from .growth import fit_growth
 
-    g = np.asarray(gammas, dtype=np.float64).ravel()
-    if g.size != len(V_by_gamma):
-        raise ValueError("one set of runs per gamma is needed")
+    gs, order = by_gamma(gammas, V_by_gamma, "set of runs")
     if (k is None) == (k_by_gamma is None):
         raise ValueError("give either k or k_by_gamma")
-    ks = ([np.asarray(k, dtype=np.float64).ravel()] * g.size if k_by_gamma is None
+    ks = ([np.asarray(k, dtype=np.float64).ravel()] * gs.size if k_by_gamma is None
           else [np.asarray(a, dtype=np.float64).ravel() for a in k_by_gamma])
-    order = np.argsort(g, kind="stable")
     rng = np.random.default_rng(seed)
     rms_med, rms_se, z_iqr, z_se, n_grew, rms_runs = [], [], [], [], [], []
-    boot_r = np.full((n_boot, g.size), np.nan)
-    boot_z = np.full((n_boot, g.size), np.nan)
+    boot_r = np.full((n_boot, gs.size), np.nan)
+    boot_z = np.full((n_boot, gs.size), np.nan)
     for jj, i in enumerate(order):
         Vg = np.atleast_2d(np.asarray(V_by_gamma[i], dtype=np.float64))
         ka = ks[i]
@@ -565,7 +550,6 @@ def growth_breakdown(gammas: ArrayLike, k: ArrayLike | None, V_by_gamma: Sequenc
                 boot_r[b, jj] = np.median(r[rng.integers(0, r.size, r.size)])
             if z.size >= _MIN_GREW:
                 boot_z[b, jj] = _iqr(z[rng.integers(0, z.size, z.size)])
-    gs = g[order]
 
     def cp(y, se, bt, floor):
         try:

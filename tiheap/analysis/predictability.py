@@ -49,6 +49,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .ensemble import _HI, _LO, _pct
+from .per_gamma import by_gamma, onset_values
 from .stages import StageFit
 
 __all__ = [
@@ -77,14 +78,8 @@ class OnsetSpread:
 
 
 def _k0_values(runs: Sequence[StageFit | float | None]) -> np.ndarray:
-    out = []
-    for r in runs:
-        if isinstance(r, StageFit):
-            v = r.k0 if r.grew else None
-        else:
-            v = r
-        out.append(math.nan if v is None else float(v))
-    return np.asarray(out, dtype=np.float64)
+    return onset_values([(r.k0 if r.grew else None) if isinstance(r, StageFit) else r
+                         for r in runs])
 
 
 def onset_spread(runs: Sequence[StageFit | float | None]) -> OnsetSpread:
@@ -127,12 +122,9 @@ def onset_spread_by_gamma(
 
     Keys: gamma and every OnsetSpread field, each an array of len(gammas).
     """
-    g = np.asarray(gammas, dtype=np.float64).ravel()
-    if g.size != len(runs_by_gamma):
-        raise ValueError("one list of runs per gamma is needed")
-    order = np.argsort(g, kind="stable")
+    g, order = by_gamma(gammas, runs_by_gamma, "list of runs")
     rows = [onset_spread(runs_by_gamma[i]) for i in order]
-    out: dict[str, np.ndarray] = {"gamma": g[order]}
+    out: dict[str, np.ndarray] = {"gamma": g}
     for name in OnsetSpread.__dataclass_fields__:
         out[name] = np.array([getattr(r, name) for r in rows])
     return out
@@ -283,14 +275,8 @@ def onset_change(
 ) -> OnsetChange:
     """gamma_c from per-run onsets k0 at each gamma (ONSET_CHANGE_DEFINITION); K is
     the number of shakes of the runs (where runs that never grew are censored)."""
-    g = np.asarray(gammas, dtype=np.float64).ravel()
-    if g.size != len(k0_by_gamma):
-        raise ValueError("one list of onsets per gamma is needed")
-    if g.size < 4:
-        raise ValueError("a change point needs at least 4 gammas")
-    order = np.argsort(g, kind="stable")
-    g = g[order]
-    runs = [[None if (v is None or not np.isfinite(v)) else float(v) for v in k0_by_gamma[i]]
+    g, order = by_gamma(gammas, k0_by_gamma, "list of onsets", min_gammas=4)
+    runs = [[None if math.isnan(v) else v for v in onset_values(k0_by_gamma[i]).tolist()]
             for i in order]
     rng = np.random.default_rng(seed)
     s = np.array([onset_iqr(r, K) for r in runs])
