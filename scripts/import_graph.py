@@ -39,7 +39,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("provenance", "records", "schedules"),  # plain facts (records name their errors)
     ("callbacks", "params"),  # the callback protocol; the run description
     ("analysis", "backend"),  # NumPy/SciPy analysis; the choice of arch
-    ("kernels", "state"),  # Taichi
+    ("kernels", "observers", "state"),  # Taichi; observer plug-ins (host NumPy, below the loop)
     ("simulation",),  # the shake loop
     ("batch", "progress"),  # R runs in one State; progress callbacks and bars
     ("baselines", "output"),  # beside each other: bench baselines; writers and file helpers

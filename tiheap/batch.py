@@ -7,11 +7,14 @@ alone: every random number is a hash of (seed, shake, site, bounce, packet),
 replicas never read each other's sites, a replica whose flight has ended is
 skipped until the next shake, and each replica's avalanche stops at its own
 convergence.
+
+The loop itself (guards, records, observers, callbacks, the state pool) is
+`tiheap.simulation.ShakeLoop`'s; a Batch is its R-replica view, as a
+`Simulation` is its one-replica view.
 """
 
 from __future__ import annotations
 
-import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
 
@@ -19,9 +22,10 @@ import numpy as np
 
 from .callbacks import Callback
 from .errors import ParameterError
+from .observers import Observer
 from .params import Params
 from .records import ShakeRecord
-from .simulation import PooledLattices, _observe_every, advance, mass_quanta, observe_replicas
+from .simulation import ShakeLoop
 
 #: What may differ between the replicas of one batch.
 REPLICA_FIELDS = ("seed", "gamma", "nbar", "delta")
@@ -50,39 +54,39 @@ def check_batchable(params: Sequence[Params]) -> None:
                 f"of one batch may differ only in {', '.join(REPLICA_FIELDS)}")
 
 
-class Batch(PooledLattices):
+class Batch(ShakeLoop):
     """R runs advanced together; `records[r]` are replica r's ShakeRecords.
 
-    Callbacks are attached as to a `Simulation` and called on their schedules
-    with (batch, the list of the replicas' records of that shake).
-    Starts Taichi on the CPU if nothing started it yet.
+    The R-replica view of the shake loop (`tiheap.simulation.ShakeLoop`, which
+    a `Simulation` views with R = 1): callbacks and observers are attached as
+    to a `Simulation`, and callbacks are called on their schedules with
+    (batch, the list of the replicas' records of that shake). Starts Taichi on
+    the CPU if nothing started it yet.
     """
 
     def __init__(self, params: Sequence[Params], callbacks: Iterable[Callback] = (),
-                 observe_every: int | None = None) -> None:
+                 observe_every: int | None = None,
+                 observers: Iterable[Observer] = ()) -> None:
         params = tuple(params)
         check_batchable(params)
         self.params = params
-        self.callbacks: list[Callback] = list(callbacks)
-        self.error: BaseException | None = None
-        self.observe_every = _observe_every(observe_every, params[0].L)  # as Simulation
         self.R = len(params)
-        self._take_state(params)
-        from .kernels import observe  # Taichi: as in tiheap.simulation, imported on first use
+        super().__init__(params, callbacks, observe_every, observers)
 
-        observe.init_layer(self.state)
-        self.k = 0
-        self.mass0 = mass_quanta(self.state)
-        self.records: list[list[ShakeRecord]] = [
-            [r] for r in observe_replicas(self.state, 0, None, None, 0.0, self.observes(0))]
-
-    def add_callback(self, cb: Callback) -> None:
-        self.callbacks.append(cb)
+    @property
+    def records(self) -> list[list[ShakeRecord]]:
+        """Each replica's records of shakes 0..k."""
+        return self._records
 
     @property
     def record(self) -> list[ShakeRecord]:
         """The latest record of each replica."""
-        return [r[-1] for r in self.records]
+        return [r[-1] for r in self._records]
+
+    @property
+    def mass0(self) -> np.ndarray:
+        """Each replica's initial mass in quanta."""
+        return self._mass0
 
     def density(self) -> np.ndarray:
         """Densities in grains, shape (R, L, L)."""
@@ -90,16 +94,7 @@ class Batch(PooledLattices):
 
     def shake(self) -> list[ShakeRecord]:
         """One shake of every replica; returns their records."""
-        t0 = time.perf_counter()
-        k = self.k + 1
-        steps = advance(self.state, self.params[0], k, self._lap)
-        self.k = k
-        recs = observe_replicas(self.state, k, self.mass0, steps,
-                                wall=(time.perf_counter() - t0) / self.R,
-                                observables=self.observes(k))
-        for r, rec in enumerate(recs):
-            self.records[r].append(rec)
-        return recs
+        return self._shake()
 
     def run(self, shakes: int | None = None,
             on_shake: Callable[[Batch, int], None] | None = None) -> list[list[ShakeRecord]]:

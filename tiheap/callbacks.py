@@ -1,5 +1,6 @@
 """The callback protocol of the shake loop: what a writer, a progress bar or a
-check implements to be attached to a `Simulation` or a `Batch`.
+check implements to be attached to a `Simulation` or a `Batch`. (What adds
+columns to the record is an observer instead: `tiheap.observers`.)
 
 Imports no Taichi (writers and their tests can use it anywhere).
 """

@@ -1,6 +1,11 @@
 """The record of one shake and the series.csv schema: what every writer and
 reader of a run's series agrees on.
 
+A record has the core columns, measured in every shake (`CORE_COLUMNS`),
+and the columns of the observers attached to the run (`tiheap.observers`),
+which are MISSING (None) in the shakes an observer skips: an empty cell in
+series.csv, NaN in the sweep store and in `open_sweep` / `open_run_dir`.
+
 Imports neither Taichi nor the kernels, so writers, the sweep store and its
 reader, and analysis code can use it on any machine.
 """
@@ -9,15 +14,30 @@ from __future__ import annotations
 
 import csv
 import io
-from dataclasses import asdict, dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import DataError, read_failure
 
+#: An observer column in a shake its observer skipped (empty in series.csv).
+MISSING = None
+#: What older tiheap wrote in the coarsening columns of the shakes it did not
+#: observe (every real value is >= 0): `read_series` reads it as MISSING there.
+LEGACY_MISSING = -1
 
-@dataclass(frozen=True)
+Value = int | float | None
+
+
+@dataclass(frozen=True, init=False)
 class ShakeRecord:
-    """Observables and diagnostics after shake k (k = 0: the initial layer)."""
+    """Observables and diagnostics after shake k (k = 0: the initial layer).
+
+    `observed` holds the observers' columns in order, MISSING (None) where an
+    observer skipped the shake; each is also an attribute (``record.heaps``)
+    and a keyword of the constructor (``ShakeRecord(..., heaps=3)``), so
+    ``ShakeRecord(**record.as_dict())`` gives the record back.
+    """
 
     k: int
     V: float  # heaplet volume l^3
@@ -32,26 +52,53 @@ class ShakeRecord:
     sweeps: int  # avalanche sweeps until the cutoff was met
     rmax_max: float  # largest hop range met (lattice units)
     wall_s: float  # wall-clock seconds for this shake
-    # Coarsening observables (tiheap.analysis.coarsening, docs/coarsening.md),
-    # computed on the host after the shakes k with k % observe_every == 0;
-    # NOT_OBSERVED (-1) in the shakes between (and in rows of older runs).
-    heaps: int = -1  # heaps: 4-connected components (torus) of >= 2 sites above the mean
-    mean_heap_mass: float = -1.0  # heap mass / heaps (grains); 0.0 with no heap
-    gas_fraction: float = -1.0  # mass outside heaps / total mass
-    q1: float = -1.0  # first moment of the radial S(q) over 0 < q <= pi (R = 2 pi / q1)
+    # The observers' columns (tiheap.observers): the default coarsening
+    # observer's heaps, mean_heap_mass, gas_fraction, q1 (docs/coarsening.md),
+    # then those of any observer the user attached.
+    observed: Mapping[str, Value]
 
-    def as_dict(self) -> dict:
-        return asdict(self)
+    def __init__(self, observed: Mapping[str, Value] | None = None, **values: Value) -> None:
+        missing = [f for f in _FIELDS if f not in values]
+        if missing:
+            raise TypeError(f"ShakeRecord() missing {', '.join(missing)}")
+        for f in _FIELDS:
+            object.__setattr__(self, f, values.pop(f))
+        cols = dict(observed or {})
+        clash = sorted(set(cols) & set(values))
+        if clash:
+            raise TypeError(f"ShakeRecord() got {', '.join(clash)} twice")
+        cols.update(values)  # observer columns given as keywords
+        object.__setattr__(self, "observed", cols)
+
+    def __getattr__(self, name: str) -> Value:
+        # Only called when normal lookup fails: the observer columns.
+        cols = self.__dict__.get("observed")
+        if cols is not None and not name.startswith("_") and name in cols:
+            return cols[name]
+        raise AttributeError(f"ShakeRecord has no column {name!r}")
+
+    def __hash__(self) -> int:
+        return hash((*(getattr(self, f) for f in _FIELDS), *self.observed.items()))
+
+    def as_dict(self) -> dict[str, Value]:
+        """Every column by name (the core ones, wall_s, then the observers')."""
+        return {**{f: getattr(self, f) for f in _FIELDS}, **self.observed}
 
 
-#: Column order of series.csv. Wall time is not among them (it goes to
-#: timing.csv) so that series.csv is bit-identical between runs that must agree.
-SERIES_COLUMNS = tuple(c for c in ShakeRecord.__dataclass_fields__ if c != "wall_s")
-#: The coarsening columns, and what they hold in the shakes where they were
-#: not computed (a number, so series.csv and JSON stay strict, the integer
-#: column stays an integer; every real value is >= 0).
+_FIELDS = tuple(f for f in ShakeRecord.__dataclass_fields__ if f != "observed")
+#: The columns every record has, in every shake (never MISSING).
+CORE_COLUMNS = tuple(f for f in _FIELDS if f != "wall_s")
+#: The columns of the default observer (`tiheap.observers.CoarseningObserver`):
+#: the heap census and the first moment of S(q) (docs/coarsening.md).
 OBSERVABLE_COLUMNS = ("heaps", "mean_heap_mass", "gas_fraction", "q1")
-NOT_OBSERVED = -1
+#: Column order of series.csv of a run with the default observer only (an
+#: attached observer appends its columns). Wall time is not among them (it
+#: goes to timing.csv) so that series.csv is bit-identical between runs that
+#: must agree.
+SERIES_COLUMNS = CORE_COLUMNS + OBSERVABLE_COLUMNS
+#: Columns a row must have a value in (those of timing.csv too); any other
+#: column belongs to an observer and may be empty.
+REQUIRED_COLUMNS = frozenset(_FIELDS)
 
 
 def default_observe_every(L: int) -> int:
@@ -65,14 +112,37 @@ def default_observe_every(L: int) -> int:
     return 2 if L < 128 else 1
 
 
-#: Series columns that hold integers (written as such in series.csv); the others are floats.
+#: Core columns that hold integers (written as such, int64 in the datasets);
+#: the other core columns are floats.
 INT_COLUMNS = frozenset(c for c, f in ShakeRecord.__dataclass_fields__.items()
                         if f.type in ("int", int))
+#: Columns whose cells are integers in series.csv: the core ones and the heap
+#: count (read as an int when the cell is one). An observer column may be
+#: MISSING, so the datasets hold it as float64 (NaN where missing); a column
+#: this tiheap does not know is read as a float.
+_INT_CELLS = INT_COLUMNS | {"heaps"}
 
 
-def parse_value(column: str, text: str | int | float) -> int | float:
-    """One series.csv cell as the type its column holds (ValueError if it is not)."""
-    return int(text) if column in INT_COLUMNS else float(text)
+def parse_value(column: str, text: str | int | float | None) -> Value:
+    """One series.csv cell as the type its column holds (ValueError if it is not).
+
+    An empty cell of an observer column is MISSING, and so is the LEGACY_MISSING
+    (-1) older tiheap wrote in the coarsening columns."""
+    if column not in REQUIRED_COLUMNS:
+        if text is None or text == "":
+            return MISSING
+        if column in OBSERVABLE_COLUMNS and float(text) == LEGACY_MISSING:
+            return MISSING
+    if text is None:
+        raise ValueError(f"{column} has no value")
+    if column in INT_COLUMNS:
+        return int(text)
+    if column in _INT_CELLS:  # an observer's integer column: a float reads as one
+        try:
+            return int(text)
+        except ValueError:
+            pass
+    return float(text)
 
 
 def damaged_cell(path: str | Path, line: int, column: str, text: str) -> DataError:
@@ -82,30 +152,51 @@ def damaged_cell(path: str | Path, line: int, column: str, text: str) -> DataErr
                      f"the file is damaged")
 
 
-def record_from_row(row: dict[str, str | int | float], wall_s: float = 0.0) -> ShakeRecord:
+def record_from_row(row: Mapping[str, str | Value], wall_s: float = 0.0) -> ShakeRecord:
     """A ShakeRecord from a series.csv row, as text or as `read_series` types it
-    (for resuming a run)."""
-    # Rows of runs from before a column existed lack it: it keeps its default.
-    vals = {c: parse_value(c, row[c]) for c in SERIES_COLUMNS if c in row}
-    return ShakeRecord(**vals, wall_s=wall_s)
+    (for resuming a run); an empty observer cell stays MISSING."""
+    # Rows of runs from before a column existed lack it: the record does too.
+    core = {c: parse_value(c, row[c]) for c in CORE_COLUMNS if c in row}
+    observed = {c: parse_value(c, v) for c, v in row.items() if c not in REQUIRED_COLUMNS}
+    return ShakeRecord(observed, **core, wall_s=wall_s)
 
 
-def read_series(path: str | Path) -> tuple[list[str], list[dict[str, int | float]]]:
-    """(header, rows) of a series.csv (or timing.csv), each row a dict of typed values.
-
-    The one parser of a run's CSV files. Rows cut short (an interrupted run's last
-    line, or a last line without its newline) and blank lines are left out; a
-    column this tiheap does not know is read as a float. An empty file gives
-    ([], []). A file that cannot be read, or a whole row with a cell that does
-    not parse, is a `DataError` naming the file (and the line).
-    """
-    path = Path(path)
+def read_text(path: str | Path) -> str:
+    """A run's text file (series.csv, timing.csv) as UTF-8; a `DataError`
+    naming the file when it cannot be read or is not UTF-8 text."""
     try:
-        text = path.read_bytes().decode("utf-8")
+        return Path(path).read_bytes().decode("utf-8")
     except OSError as e:
         raise read_failure(path, e) from None
     except UnicodeDecodeError:
         raise DataError(f"{path} is not UTF-8 text; the file is damaged") from None
+
+
+def whole_row(header: list[str], cells: list[str], last_cut: bool) -> bool:
+    """Whether a row of a run's CSV file is whole: one cell per column, each
+    required column (`REQUIRED_COLUMNS`) with a value. An observer's column
+    may be empty, except on a last line without its newline (`last_cut`),
+    where an empty cell may be one cut short."""
+    if len(cells) != len(header):
+        return False
+    if last_cut:
+        return all(cells)
+    return all(v or c not in REQUIRED_COLUMNS for c, v in zip(header, cells, strict=True))
+
+
+def read_series(path: str | Path) -> tuple[list[str], list[dict[str, Value]]]:
+    """(header, rows) of a series.csv (or timing.csv), each row a dict of typed values.
+
+    The one parser of a run's CSV files. Rows cut short (an interrupted run's last
+    line, or a last line without its newline) and blank lines are left out (see
+    `whole_row`); an empty observer cell is MISSING (None), as is the -1 older
+    tiheap wrote in the coarsening columns; a column this tiheap does not know
+    is read as a float. An empty file gives ([], []). A file that cannot be
+    read, or a whole row with a cell that does not parse, is a `DataError`
+    naming the file (and the line).
+    """
+    path = Path(path)
+    text = read_text(path)
     try:
         reader = csv.reader(io.StringIO(text, newline=""))
         lines = [(reader.line_num, r) for r in reader]
@@ -117,14 +208,15 @@ def read_series(path: str | Path) -> tuple[list[str], list[dict[str, int | float
     cut = not text.endswith(("\n", "\r"))  # the last line was cut short
     rows = []
     for i, (line, r) in enumerate(body):
-        if len(r) != len(header) or not all(r):
+        last_cut = cut and i == len(body) - 1
+        if not whole_row(header, r, last_cut):
             continue
         row = {}
         for c, v in zip(header, r, strict=True):
             try:
                 row[c] = parse_value(c, v)
             except ValueError:
-                if cut and i == len(body) - 1:
+                if last_cut:
                     break  # the last line, cut short inside a number
                 raise damaged_cell(path, line, c, v) from None
         else:

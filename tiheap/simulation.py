@@ -1,7 +1,10 @@
-"""The shake loop: one `Simulation` owns the state and drives the kernels.
+"""The shake loop: one `ShakeLoop` owns the state and drives the kernels, for
+a single run (`Simulation`, its one-replica view) and for a batch of
+replicas in one State (`tiheap.batch.Batch`, its R-replica view) alike.
 
-Output, progress and checks are callbacks attached to the simulation, each
-called on its own schedule, so the loop itself never grows special cases
+Output, progress and checks are callbacks attached to the loop, each called
+on its own schedule, and per-shake observables beyond the core columns are
+observers (`tiheap.observers`), so the loop itself never grows special cases
 (the shape of Oceananigans' Simulation/OutputWriter and py-pde's trackers).
 
 Importing this module does not import Taichi: the kernels and the State
@@ -23,14 +26,15 @@ from . import backend
 from .callbacks import Callback
 from .errors import DataError, SimulationGuardError
 from .kernels.args import KernelArgs
+from .observers import CoarseningObserver, Observer, check_observers, observe_columns
 from .params import N_SITE_MAX, QUANTA_PER_GRAIN, Params
-from .records import ShakeRecord, default_observe_every
+from .records import CORE_COLUMNS, ShakeRecord, default_observe_every
 
 # The record schema (ShakeRecord, SERIES_COLUMNS) is tiheap.records' and the
 # callback protocol tiheap.callbacks': both need no Taichi, and nothing imports
 # them from here any more.
-__all__ = ["PooledLattices", "Simulation", "advance", "kernel_schedule", "mass_quanta",
-           "observe_replicas", "relax"]
+__all__ = ["PooledLattices", "ShakeLoop", "Simulation", "advance", "kernel_schedule",
+           "mass_quanta", "observe_replicas", "relax"]
 
 #: RK4 steps per kernel launch of each flight schedule (kernels/flight.py);
 #: the host checks `flying_total` after each launch. Steps after the last
@@ -185,14 +189,15 @@ def mass_quanta(state) -> np.ndarray:
 
 
 def observe_replicas(state, k: int, mass0: np.ndarray | None, steps: np.ndarray | None,
-                     wall: float, observables: bool = False) -> list[ShakeRecord]:
+                     wall: float, observers: Sequence[Observer] = (),
+                     params: Sequence[Params | None] | None = None) -> list[ShakeRecord]:
     """The record of shake k of every replica, after checking its guards.
 
     `mass0` is each replica's initial mass in quanta (None at k = 0). A guard
-    that trips raises SimulationGuardError naming the (first) replica. With
-    `observables`, the coarsening columns are computed on the host from each
-    replica's density quanta (tiheap.analysis.coarsening.shake_observables);
-    otherwise they keep their NOT_OBSERVED default."""
+    that trips raises SimulationGuardError naming the (first) replica. Each of
+    `observers` (tiheap.observers) that is due at k adds its columns, computed
+    on the host from the replica's density quanta (`params[r]`, replica r's
+    Params, is handed to it); the others add theirs as MISSING."""
 
     s = state
     mass_q = mass_quanta(s)
@@ -227,17 +232,13 @@ def observe_replicas(state, k: int, mass0: np.ndarray | None, steps: np.ndarray 
         hops = s.row_hops.to_numpy().astype(np.int64).sum(axis=1)
         sweeps = s.sweeps.to_numpy()
         rmax_max = s.rmax_max.to_numpy()
-    obs = [{}] * s.R
-    if observables:
-        from .analysis.coarsening import shake_observables  # SciPy (~0.3 s), when asked for
-
-        nq = s.nq.to_numpy()
-        obs = [shake_observables(nq[r]) for r in range(s.R)]
+    obs = observe_columns(observers, k, s.nq.to_numpy, params or [None] * s.R)
     records = []
     for r in range(s.R):
         mass = int(mass_q[r]) / QUANTA_PER_GRAIN
         ell = float(n2[r]) / mass if mass > 0 else 0.0
         records.append(ShakeRecord(
+            obs[r],
             k=k, V=ell**3, l=ell, mass=mass, mass_drift=int(drift[r]),
             n_max=int(nmax_q[r]) / QUANTA_PER_GRAIN,
             flight_time=0.0 if first else float(t_settle[r]),
@@ -247,7 +248,6 @@ def observe_replicas(state, k: int, mass0: np.ndarray | None, steps: np.ndarray 
             sweeps=0 if first else int(sweeps[r]),
             rmax_max=0.0 if first else float(rmax_max[r]),
             wall_s=wall,
-            **obs[r],
         ))
     return records
 
@@ -260,10 +260,38 @@ def _observe_every(every: int | None, L: int) -> int:
     return every
 
 
-class PooledLattices:
-    """Base of Simulation and Batch: owns a State of R replicas drawn from the
-    pool (so kernels compile once per shape), hands it back on close, and
-    times the phases of the shake loop."""
+class ShakeLoop:
+    """The one shake loop, of R replicas in one State: `Simulation` (R = 1)
+    and `tiheap.batch.Batch` are views of it.
+
+    It owns the State (drawn from the pool, so kernels compile once per
+    shape, and handed back on close), the shake counter, the guards (in
+    `observe_replicas`), each replica's records, the observers (the default
+    `CoarseningObserver` on Every(observe_every), then `observers`) and the
+    callbacks, and times the phases of the loop. A view says what a callback
+    gets as the record (`record`) and how records and densities look.
+    """
+
+    def __init__(self, params: Sequence[Params], callbacks: Iterable[Callback] = (),
+                 observe_every: int | None = None,
+                 observers: Iterable[Observer] = ()) -> None:
+        params = tuple(params)
+        self.observe_every = _observe_every(observe_every, params[0].L)
+        self.observers: list[Observer] = [CoarseningObserver(self.observe_every),
+                                          *observers]
+        check_observers(self.observers)
+        self._take_state(params)
+        self._replica_params = params
+        self.callbacks: list[Callback] = list(callbacks)
+        self.k = 0
+        self.error: BaseException | None = None
+        from .kernels import observe  # Taichi (module docstring)
+
+        observe.init_layer(self.state)
+        observe.save_previous(self.state)
+        self._mass0 = mass_quanta(self.state)
+        self._good_k = 0
+        self._records: list[list[ShakeRecord]] = [[r] for r in self._observe(0, None, None, 0.0)]
 
     def _take_state(self, params: Sequence[Params]) -> None:
         self.arch = backend.current() or backend.init("cpu")
@@ -280,9 +308,25 @@ class PooledLattices:
         self.phase_seconds: dict[str, float] = {}
         self.profile = False
 
+    # ---- shared API ---------------------------------------------------
+    def add_callback(self, cb: Callback) -> None:
+        self.callbacks.append(cb)
+
+    def add_observer(self, obs: Observer) -> None:
+        """Attach an observer; it observes from the next shake on (records made
+        before lack its columns, which series.csv writes empty)."""
+        check_observers([*self.observers, obs])
+        self.observers.append(obs)
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """The record's columns in series.csv order: the core ones, then every
+        observer's."""
+        return CORE_COLUMNS + tuple(c for o in self.observers for c in o.columns)
+
     def observes(self, k: int) -> bool:
         """Whether shake k's record carries the coarsening observables."""
-        return self.observe_every > 0 and k % self.observe_every == 0
+        return self.observers[0].due(k)
 
     def close(self) -> None:
         """Release the lattice fields for reuse by a later run of the same shape."""
@@ -293,6 +337,27 @@ class PooledLattices:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    # ---- the loop -----------------------------------------------------
+    def _observe(self, k: int, mass0, steps, wall: float) -> list[ShakeRecord]:
+        return observe_replicas(self.state, k, mass0, steps, wall, self.observers,
+                                self._replica_params)
+
+    def _shake(self) -> list[ShakeRecord]:
+        """One whole shake of every replica: launch, flight and bounces until all
+        settle, avalanche; guards, records. Returns the replicas' records."""
+        t0 = time.perf_counter()
+        k = self.k + 1
+        self._good_k = self.k
+        steps = advance(self.state, self._replica_params[0], k, self._lap)
+        t_aval = time.perf_counter()
+        self.k = k
+        recs = self._observe(k, self._mass0, steps,
+                             (time.perf_counter() - t0) / len(self._records))
+        self._lap("observe", t_aval)
+        for r, rec in enumerate(recs):
+            self._records[r].append(rec)
+        return recs
 
     def _lap(self, phase: str, since: float) -> float:
         """Add the time since `since` to `phase_seconds[phase]`; returns now."""
@@ -320,7 +385,7 @@ class PooledLattices:
                     if cb.due(0, last):
                         cb(self, self.record)
             while self.k < last:
-                self.shake()
+                self._shake()
                 for cb in callbacks:
                     if cb.due(self.k, last):
                         cb(self, self.record)
@@ -338,38 +403,43 @@ class PooledLattices:
                 raise first  # a failing finish is the error when nothing else failed
 
 
-class Simulation(PooledLattices):
-    """A run: parameters, lattice state, shake counter and attached callbacks.
+#: The older name of the loop's base (it was the state pool's part only).
+PooledLattices = ShakeLoop
+
+
+class Simulation(ShakeLoop):
+    """A run: parameters, lattice state, shake counter, attached callbacks and
+    observers; the single-replica view of the shake loop.
 
     `Simulation(params)` starts Taichi on the CPU if nothing started it yet;
     call `tiheap.backend.init` first to choose another arch. The coarsening
     columns of the records are computed after the shakes k with
-    k % observe_every == 0 (default `records.default_observe_every(L)`; 0: never).
+    k % observe_every == 0 (default `records.default_observe_every(L)`; 0: never)
+    and are MISSING (None) in the others; `observers` (tiheap.observers) add
+    their own columns. Callbacks are called with (sim, the latest record).
     """
 
     def __init__(self, params: Params, callbacks: Iterable[Callback] = (),
-                 observe_every: int | None = None) -> None:
+                 observe_every: int | None = None,
+                 observers: Iterable[Observer] = ()) -> None:
         self.params = params
-        self.observe_every = _observe_every(observe_every, params.L)
-        self._take_state([params])
-        self.callbacks: list[Callback] = list(callbacks)
-        self.k = 0
-        self.records: list[ShakeRecord] = []
-        self.error: BaseException | None = None
-        self._init_layer()
-        self.mass0 = int(mass_quanta(self.state)[0])
-        self._good_k = 0
-        self.records.append(observe_replicas(self.state, 0, None, None, 0.0,
-                                             self.observes(0))[0])
+        super().__init__([params], callbacks, observe_every, observers)
 
     # ---- public API ---------------------------------------------------
-    def add_callback(self, cb: Callback) -> None:
-        self.callbacks.append(cb)
+    @property
+    def records(self) -> list[ShakeRecord]:
+        """The records of shakes 0..k."""
+        return self._records[0]
 
     @property
     def record(self) -> ShakeRecord:
         """The latest record."""
-        return self.records[-1]
+        return self._records[0][-1]
+
+    @property
+    def mass0(self) -> int:
+        """The initial mass in quanta."""
+        return int(self._mass0[0])
 
     def arrays(self) -> dict[str, np.ndarray]:
         """n (grains), h and u as (L, L) NumPy arrays."""
@@ -396,8 +466,8 @@ class Simulation(PooledLattices):
         self.state.set_nq(nq)
         observe.init_rest(self.state)
         self.k = k
-        self.records = list(records)
-        self.mass0 = int(mass_quanta(self.state)[0])
+        self._records[0] = list(records)
+        self._mass0 = mass_quanta(self.state)
         observe.save_previous(self.state)
         self._good_k = k
         if self.mass0 != round(records[0].mass * QUANTA_PER_GRAIN):
@@ -417,22 +487,4 @@ class Simulation(PooledLattices):
 
     def shake(self) -> ShakeRecord:
         """One whole shake: launch, flight and bounces until all settle, avalanche."""
-        t0 = time.perf_counter()
-        k = self.k + 1
-        self._good_k = self.k
-        steps = advance(self.state, self.params, k, self._lap)
-        t_aval = time.perf_counter()
-        self.k = k
-        rec = observe_replicas(self.state, k, np.array([self.mass0]), steps,
-                               wall=time.perf_counter() - t0, observables=self.observes(k))[0]
-        self._lap("observe", t_aval)
-        self.records.append(rec)
-        return rec
-
-    # ---- internals ----------------------------------------------------
-    def _init_layer(self) -> None:
-        from .kernels import observe  # Taichi (module docstring)
-
-        observe.init_layer(self.state)
-        observe.save_previous(self.state)
-
+        return self._shake()[0]

@@ -17,8 +17,16 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..callbacks import Callback
-from ..errors import DataError, SimulationGuardError, read_failure
-from ..records import SERIES_COLUMNS, ShakeRecord, damaged_cell, parse_value, read_series
+from ..errors import SimulationGuardError
+from ..records import (
+    SERIES_COLUMNS,
+    ShakeRecord,
+    damaged_cell,
+    parse_value,
+    read_series,
+    read_text,
+    whole_row,
+)
 from ..schedules import AtEnd, Every, Schedule
 from .files import atomic_rewrite, atomic_write, npy_bytes
 from .frames import block_mean, render_frame, write_png
@@ -35,8 +43,11 @@ SNAPSHOT_SIDE = 512
 class SeriesWriter(Callback):
     """series.csv (one row per shake k = 0..K, flushed at once) and timing.csv.
 
-    With `resume_at=k`, rows after shake k (written after the checkpoint the
-    run resumes from) are cut off first, so nothing is duplicated or missing.
+    The columns are the simulation's (`ShakeLoop.columns`: the core ones, then
+    each observer's); a MISSING value (a shake an observer skipped) is an
+    empty cell, which pandas reads as NaN. With `resume_at=k`, rows after
+    shake k (written after the checkpoint the run resumes from) are cut off
+    first, so nothing is duplicated or missing.
     """
 
     def __init__(self, path: Path, timing_path: Path | None = None,
@@ -53,10 +64,10 @@ class SeriesWriter(Callback):
             return
         # A resumed run keeps the columns its series.csv was started with (a
         # run from before the coarsening columns goes on without them).
-        self._columns = SERIES_COLUMNS
+        self._columns = tuple(getattr(sim, "columns", SERIES_COLUMNS))
         if self.resume_at is not None and self.path.exists():
-            self._columns = tuple(read_series(self.path)[0]) or SERIES_COLUMNS
-        self._series = self._open(self.path, SERIES_COLUMNS)
+            self._columns = tuple(read_series(self.path)[0]) or self._columns
+        self._series = self._open(self.path, self._columns)
         if self.timing_path is not None:
             self._timing = self._open(self.timing_path, ("k", "wall_s"))
 
@@ -79,7 +90,7 @@ class SeriesWriter(Callback):
         if self.resume_at is not None and record.k <= self.resume_at:
             return  # already on disk
         d = record.as_dict()
-        self._series.writerow([_fmt(d[c]) for c in self._columns])
+        self._series.writerow([_fmt(d.get(c)) for c in self._columns])
         if self._timing is not None:
             self._timing.writerow([record.k, f"{record.wall_s:.6f}"])
         for f in self._files:
@@ -96,25 +107,22 @@ def cut_rows(path: Path, last_k: int) -> str:
     """The text of a run's CSV file (series.csv, timing.csv) with only its
     header and its whole rows of shakes k <= `last_k`, each as written.
 
-    Rows are judged as `read_series` judges them: blank lines and rows cut
-    short (too few cells, an empty cell, a last line cut inside its k) are
-    left out; a k that does not parse elsewhere is a `DataError` naming the
-    file and the line.
+    Rows are judged as `read_series` judges them (`records.whole_row`): blank
+    lines and rows cut short (too few cells, an empty cell of a core column,
+    a last line cut inside its k) are left out, while an observer's empty
+    cells are kept; a k that does not parse elsewhere is a `DataError` naming
+    the file and the line.
     """
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except OSError as e:
-        raise read_failure(path, e) from None
-    except UnicodeDecodeError:
-        raise DataError(f"{path} is not UTF-8 text; the file is damaged") from None
+    text = read_text(path)
     lines = text.splitlines(keepends=True)
     if not lines:
         return ""
-    width = len(lines[0].rstrip("\r\n").split(","))
+    header = lines[0].rstrip("\r\n").split(",")
     keep = [lines[0] if lines[0].endswith("\n") else lines[0] + "\n"]
     for i, ln in enumerate(lines[1:], start=2):
         cells = ln.rstrip("\r\n").split(",")
-        if not ln.strip() or len(cells) != width or not all(cells):
+        last_cut = i == len(lines) and not ln.endswith(("\n", "\r"))
+        if not ln.strip() or not whole_row(header, cells, last_cut):
             continue
         try:
             k = parse_value("k", cells[0])
@@ -128,6 +136,9 @@ def cut_rows(path: Path, last_k: int) -> str:
 
 
 def _fmt(v) -> str:
+    """A cell: floats as repr (round-trips), MISSING (None) as an empty cell."""
+    if v is None:
+        return ""
     return repr(v) if isinstance(v, float) else str(v)
 
 

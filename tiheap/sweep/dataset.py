@@ -28,7 +28,7 @@ import xarray as xr
 
 from ..errors import UserError
 from ..params import Params, names
-from ..records import INT_COLUMNS, read_series
+from ..records import INT_COLUMNS, LEGACY_MISSING, OBSERVABLE_COLUMNS, read_series
 from . import store as _store
 
 #: The axis that makes the columns of a snapshot grid.
@@ -44,7 +44,10 @@ def open_sweep(path: str | Path) -> xr.Dataset:
 
     Sweep: dims are the axes (``gamma``, ``nbar``, ``seed``, ... with sorted
     coordinates) and ``k``; every series column is a float64 variable over
-    (axes..., k), NaN where a run is missing, incomplete or shorter; ``complete``,
+    (axes..., k), NaN where a run is missing, incomplete or shorter, and in
+    an observer's column (heaps, ..., q1, or one a user attached) where the
+    observer skipped the shake (stores of older tiheap hold -1 there in the
+    coarsening columns: read as NaN too); ``complete``,
     ``run_id`` and ``damage`` are over (axes...); a run whose group fails its
     manifest check, or whose series fail their checksums, is read as missing,
     with one `DamagedRunWarning` naming it and ``damage`` saying what is
@@ -52,7 +55,8 @@ def open_sweep(path: str | Path) -> xr.Dataset:
     checksum as it is read: a damaged one raises `store.RunNotComplete`, one
     line) is over (axes..., snap, x, y) with ``snapshot_k``. ``attrs`` hold the base
     parameters, ``sweep_axes`` and the spec (JSON). Run directory: dims (k,),
-    attrs are its parameters and provenance.
+    attrs are its parameters and provenance; the integer core columns are
+    int64, the others float64, an observer's NaN where it skipped the shake.
     """
     path = Path(path)
     if not path.exists():
@@ -75,9 +79,12 @@ def open_run_dir(path: str | Path) -> xr.Dataset:
     header, body = read_series(path / "series.csv")
     if not header:
         raise UserError(f"{path / 'series.csv'} is empty")
+    # A core column keeps its type; an observer's is float64, NaN where the
+    # observer skipped the shake (an empty cell, or -1 in an older run's
+    # coarsening columns: read_series reads both as MISSING).
     cols: dict[str, np.ndarray] = {
-        name: np.array([r[name] for r in body],
-                       dtype=np.int64 if name in INT_COLUMNS else np.float64)
+        name: np.array([r[name] for r in body], dtype=np.int64) if name in INT_COLUMNS
+        else np.array([math.nan if r[name] is None else r[name] for r in body], np.float64)
         for name in header}
     if "k" not in cols:
         raise UserError(f"{path / 'series.csv'} has no k column")
@@ -175,6 +182,10 @@ def _open_store(path: Path) -> xr.Dataset:
         for cell, run in loaded.items():
             v = run["series"].get(c)
             if v is not None:
+                if c in OBSERVABLE_COLUMNS:
+                    # Stores of older tiheap hold -1 where the coarsening
+                    # columns were not computed: missing, as NaN is now.
+                    v = np.where(v == LEGACY_MISSING, math.nan, v)
                 arr[cell + (slice(0, len(v)),)] = v
         data_vars[c] = (dims + ["k"], arr)
     data_vars["complete"] = (dims, complete)

@@ -9,6 +9,9 @@ Layout (a plain zarr v3 hierarchy; any zarr reader can open it)::
                             git_revision, arch, threads, wall_s, shake_wall_s,
                             created, host, series_columns, complete, manifest
       <run_id>/<column>     one 1-d array of length K+1 per series column (k, V, ...)
+                            and wall_s: a core column as int64 or float64, an
+                            observer's (heaps, ..., q1, or a user's) as float64
+                            with NaN where the observer skipped the shake
       <run_id>/snapshots    (n_snap, L, L) float32, density in grains
       <run_id>/snapshot_k   (n_snap,) int64, the shake of each snapshot
     .sweep.zarr.staging/    next to the store: groups being written

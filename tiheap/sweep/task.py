@@ -17,6 +17,7 @@ import os
 import threading
 import time
 import traceback
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -26,7 +27,7 @@ from ..batch import Batch
 from ..callbacks import Callback
 from ..params import Params
 from ..progress import TaskReporter
-from ..records import SERIES_COLUMNS, default_observe_every
+from ..records import INT_COLUMNS, REQUIRED_COLUMNS, default_observe_every
 from ..schedules import AtShakes, Schedule
 from ..simulation import Simulation
 from . import store
@@ -91,7 +92,8 @@ def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
     snaps = _Snapshots(AtShakes(tuple(snapshot_ks)))
     with Simulation(params, [snaps, _reporter(report, 1, base)]) as sim:
         records = sim.run()
-    return _write(store_path, run_id, params, coords, records, snaps.k, snaps.frames,
+        columns = sim.columns
+    return _write(store_path, run_id, params, coords, records, columns, snaps.k, snaps.frames,
                   running, t0, batch=1)
 
 
@@ -166,22 +168,37 @@ def _run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[in
         reporter = _reporter(report, len(todo), (len(runs) - len(todo)) * params[0].shakes)
         with Batch(params, [snaps, reporter]) as batch:
             records = batch.run()
+            columns = batch.columns
         for r, run in enumerate(todo):
             outcomes[run["run_id"]] = _write(
-                store_path, run["run_id"], params[r], run.get("coords"), records[r], snaps.k,
-                [f[r] for f in snaps.frames], running, t0, batch=len(todo))
+                store_path, run["run_id"], params[r], run.get("coords"), records[r], columns,
+                snaps.k, [f[r] for f in snaps.frames], running, t0, batch=len(todo))
     return [outcomes[run["run_id"]] for run in runs]
 
 
-def _write(store_path: str, run_id: str, params: Any, coords: dict[str, Any] | None,
-           records: list, snap_k: list[int], frames: list[np.ndarray], running: Any,
-           t0: float, batch: int) -> dict[str, Any]:
-    """Write one run's group (series, snapshots, attributes); returns its summary."""
+def series_arrays(records: list, columns: Sequence[str]) -> dict[str, np.ndarray]:
+    """The store's arrays of a run's records: one per column of `columns`, and
+    wall_s (not reproducible, but what a performance look at a sweep needs).
+    A core column keeps its type (int64 or float64); an observer's column is
+    float64 with NaN where the observer skipped the shake (MISSING)."""
+    cols = [*columns, *(["wall_s"] if "wall_s" not in columns else [])]
+    d = [r.as_dict() for r in records]
+    out = {}
+    for c in cols:
+        if c in REQUIRED_COLUMNS:
+            out[c] = np.asarray([x[c] for x in d],
+                                dtype=np.int64 if c in INT_COLUMNS else np.float64)
+        else:
+            out[c] = np.asarray([np.nan if x.get(c) is None else x[c] for x in d],
+                                dtype=np.float64)
+    return out
 
-    # Per-shake wall time is kept too (not reproducible, but it is what a
-    # performance look at a sweep needs), whether or not it is a series column.
-    cols = list(SERIES_COLUMNS) + (["wall_s"] if "wall_s" not in SERIES_COLUMNS else [])
-    series = {c: np.asarray([getattr(r, c) for r in records]) for c in cols}
+
+def _write(store_path: str, run_id: str, params: Any, coords: dict[str, Any] | None,
+           records: list, columns: Sequence[str], snap_k: list[int],
+           frames: list[np.ndarray], running: Any, t0: float, batch: int) -> dict[str, Any]:
+    """Write one run's group (series, snapshots, attributes); returns its summary."""
+    series = series_arrays(records, columns)
     L = params.L
     snaps = np.stack(frames) if frames else np.zeros((0, L, L), np.float32)
     wall = (time.perf_counter() - t0) / batch  # a batched run's share of the batch
