@@ -232,7 +232,9 @@ def test_strict_json_refuses_nan():
 def test_bench_runs_and_checks_its_comparisons(tmp_path):
     """The bench command on a tiny workload: every number is there, and the
     batched replicas give identical results. The NumPy reference is the
-    tests' (tests/test_bench_reference.py): the bench says so and loads none."""
+    tests' (tests/test_bench_reference.py): the bench loads none, and
+    --reference-L, kept for old command lines, says it is deprecated and does
+    nothing (with 0, the old "skip", it says nothing)."""
     out = tmp_path / "bench.json"
     r = tiheap("bench", "--L", "8", "--shakes", "1", "--repeats", "1", "--threads", "1",
                "--reference-L", "8", "--replicas", "3", "--replica-L", "8", "--json", str(out))
@@ -244,7 +246,8 @@ def test_bench_runs_and_checks_its_comparisons(tmp_path):
 
     assert row["L"] == 8 and row["shakes_per_s"] > 0 and row["bytes_per_site"] == BYTES_PER_SITE
     assert abs(sum(row["fraction"].values()) - 1) < 1e-9
-    assert res["reference"] is None and "compared bit for bit by the tests" in r.stdout
+    assert "reference" not in res and "vs NumPy reference" not in r.stdout
+    assert "--reference-L is deprecated and does nothing" in r.stderr
     assert res["batch"]["same_result"]
     assert res["batch"]["R"] == 3 and res["machine"]["pass_overhead_us"] > 0
     bad = tiheap("bench", "--replicas", "-1")
@@ -301,3 +304,24 @@ def test_guard_trip_exits_3_and_keeps_the_last_good_state(tmp_path):
     assert saved, "the last good state was not saved"
     rows = (out / "series.csv").read_text().splitlines()
     assert rows[1].startswith("0,")  # the initial layer's record was written
+
+
+@pytest.mark.parametrize("flag", [[], ["--reference-L", "0"], ["--reference-L", "32"]])
+def test_bench_reference_L_is_accepted_and_does_nothing(flag, monkeypatch, capsys):
+    """--reference-L is kept for old command lines (scripts/thread_check.sh
+    passes 0) and does nothing: the bench gets no reference size whatever it
+    says, and a size other than 0 (the old "skip") is told so in one line."""
+    from tiheap import cli
+
+    seen = []
+    monkeypatch.setattr(cli, "run_bench", lambda *a, **k: seen.append(a[5]))
+    assert cli.main(["bench", "--L", "8", *flag]) == 0
+    err = capsys.readouterr().err
+    assert seen == [None]
+    notice = [line for line in err.splitlines() if "--reference-L" in line]
+    assert notice == (["tiheap bench: --reference-L is deprecated and does nothing (the "
+                       "reference check is tests/test_bench_reference.py)"]
+                      if flag[-1:] == ["32"] else [])
+    with pytest.raises(SystemExit):
+        cli.main(["bench", "--help"])
+    assert "deprecated, does nothing" in " ".join(capsys.readouterr().out.split())

@@ -133,8 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                        description="Time the first K shakes of the default parameters with "
                        "gamma = 10, seed 0, per lattice size; print shakes/s, site-steps/s, "
-                       "sweeps/s, the time split, effective GB/s against a NumPy copy, and "
-                       "the speed-up over the NumPy reference.")
+                       "sweeps/s, the time split and effective GB/s against a NumPy copy. "
+                       "The bit-for-bit check against the NumPy reference is the tests' "
+                       "(tests/test_bench_reference.py).")
     b.add_argument("--L", type=_number(int), nargs="+", default=[128, 256, 512],
                    help="lattice sides")
     b.add_argument("--shakes", type=_number(int), default=5, help="shakes K per repeat")
@@ -143,8 +144,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--threads", type=_number(int), nargs="+", default=None,
                    help="CPU threads; several (e.g. 1 2): the bench once per count, each in "
                    "its own process, and the thread scaling")
-    b.add_argument("--reference-L", type=_number(int), default=32,
-                   help="L of the comparison with the NumPy reference (0: skip)")
+    b.add_argument("--reference-L", type=_number(int), default=None, metavar="L",
+                   help="deprecated, does nothing: accepted so that old command lines "
+                   "still run; the bit-for-bit check against the NumPy reference is "
+                   "tests/test_bench_reference.py's")
     b.add_argument("--replicas", type=_number(int), default=0,
                    help="also time R replicas in one batch against R runs one after another "
                    "(0: skip)")
@@ -387,8 +390,11 @@ def main(argv: list[str] | None = None) -> int:
                 raise UserError("bench --baselines needs L >= 8")
             if args.threads is not None and min(args.threads) < 1 or args.agreement_seeds < 0:
                 raise UserError("bench needs --threads >= 1 and --agreement-seeds >= 0")
+            if args.reference_L:  # 0 asked to skip the comparison: what now always happens
+                print("tiheap bench: --reference-L is deprecated and does nothing (the "
+                      "reference check is tests/test_bench_reference.py)", file=sys.stderr)
             run_bench(args.L, args.shakes, args.repeats, args.arch, args.threads,
-                      args.reference_L or None, args.json, replicas=args.replicas,
+                      None, args.json, replicas=args.replicas,
                       replica_L=args.replica_L, baselines=baselines,
                       agreement_seeds=args.agreement_seeds)
             return 0
