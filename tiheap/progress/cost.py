@@ -3,7 +3,7 @@
 `SITE_SHAKE_S` is the prior cost of one lattice site advanced by one shake,
 which the sweep uses before anything is measured: for the progress of tasks
 that have not reported yet, and for the size of the first batches, one per
-worker slot (`tiheap.sweep.runner.BATCH_BUDGET_S`; the later ones are cut at
+worker slot (`tiheap.sweep.plan.BATCH_BUDGET_S`; the later ones are cut at
 the speed the first finished task measured).
 
 `SweepWork` counts a sweep's work in run-shakes (one run advanced by one
@@ -29,7 +29,7 @@ __all__ = ["SITE_SHAKE_S", "SweepWork", "TaskWork"]
 
 #: Seconds per lattice site and shake of one replica on one CPU thread: the
 #: prior of the sweep's estimates (progress of running tasks, the first batch
-#: sizes; runner.BATCH_BUDGET_S). Measured 3.3-5.6 us at L = 64 and 128, gamma 6-14,
+#: sizes; plan.BATCH_BUDGET_S). Measured 3.3-5.6 us at L = 64 and 128, gamma 6-14,
 #: on the 2-core development machine while another job ran; the slow end is
 #: taken, so estimated batches err on the short side.
 SITE_SHAKE_S = 5e-6
