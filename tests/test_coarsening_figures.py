@@ -76,6 +76,19 @@ def test_ensemble_evidence_recovers_one_length_scale(sweep, observed):
     assert r["census"]["heaps"][0] > 0
 
 
+def test_missing_snapshot_is_nan_never_minus_one(sweep):
+    """A snapshot the store lacks (NaN field) gives NaN in every census column,
+    heaps included (float64, as in the sweep store), and the others are kept."""
+    part = sweep.isel(gamma=[0], seed=[0], snap=[0, 1]).copy(deep=True)
+    part["snapshots"][0, 0, 1] = np.nan
+    obs, masses = co.snapshot_observables(part)
+    assert obs["heaps"].dtype == np.float64
+    for name in ("heaps", "q1", "R", "mean_heap_mass", "gas_fraction"):
+        v = obs[name].values[0, 0]
+        assert np.isfinite(v[0]) and np.isnan(v[1]), name
+    assert list(masses) == [(0, 0, 0)]
+
+
 def test_figures_and_strict_json(sweep, observed, tmp_path):
     obs, masses = observed
     results = [co.ensemble_coarsening(obs, sweep, g) for g in (8.0, 12.0)]

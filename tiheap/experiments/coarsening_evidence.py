@@ -49,11 +49,12 @@ def snapshot_observables(ds, *, threshold_factor: float = 1.0,
     ``snapshots``). The threshold of each census is `threshold_factor` times
     the snapshot's mean thickness. Returns (xarray.Dataset, masses) where the
     Dataset has ``S`` over (axes..., snap, q) and ``q1``, ``R``, ``heaps``,
-    ``mean_heap_mass``, ``gas_fraction`` over (axes..., snap), NaN (heaps: -1)
-    for missing snapshots, with ``snapshot_k``; `masses` maps the index tuple
-    of (axes..., snap) to that census's heap masses (grains) when `keep_masses`.
-    S is computed here from the saved snapshots (nothing beside them in the
-    store), so it needs no change to a store and works on old ones.
+    ``mean_heap_mass``, ``gas_fraction`` over (axes..., snap), NaN for missing
+    snapshots (float64 throughout, ``heaps`` too, as in the sweep store), with
+    ``snapshot_k``; `masses` maps the index tuple of (axes..., snap) to that
+    census's heap masses (grains) when `keep_masses`. S is computed here from
+    the saved snapshots (nothing beside them in the store), so it needs no
+    change to a store and works on old ones.
     """
     import xarray as xr
 
@@ -66,8 +67,7 @@ def snapshot_observables(ds, *, threshold_factor: float = 1.0,
     nq = L // 2 + 1
     S = np.full(shape + (n_snap, nq), np.nan)
     out = {name: np.full(shape + (n_snap,), np.nan)
-           for name in ("q1", "R", "mean_heap_mass", "gas_fraction")}
-    heaps = np.full(shape + (n_snap,), -1, dtype=np.int64)
+           for name in ("heaps", "q1", "R", "mean_heap_mass", "gas_fraction")}
     masses: dict[tuple, np.ndarray] = {}
     for cell in np.ndindex(*shape):
         block = np.asarray(snaps.isel(dict(zip(dims, cell, strict=True))).values)
@@ -82,14 +82,14 @@ def snapshot_observables(ds, *, threshold_factor: float = 1.0,
             out["R"][cell + (j,)] = 2 * math.pi / q1 if q1 > 0 else math.inf
             a64 = a.astype(np.float64)
             c = heap_census(a64, threshold_factor * a64.mean(), min_sites=min_sites)
-            heaps[cell + (j,)] = c.heaps
+            out["heaps"][cell + (j,)] = c.heaps
             out["mean_heap_mass"][cell + (j,)] = c.mean_heap_mass
             out["gas_fraction"][cell + (j,)] = c.gas_fraction
             if keep_masses:
                 masses[cell + (j,)] = c.heap_masses
     coords: dict[str, Any] = {d: ds[d].values for d in dims}
     coords["q"] = 2 * math.pi * np.arange(nq) / L
-    data = {"S": (dims + ["snap", "q"], S), "heaps": (dims + ["snap"], heaps)}
+    data = {"S": (dims + ["snap", "q"], S)}
     data.update({k: (dims + ["snap"], v) for k, v in out.items()})
     if "snapshot_k" in ds.coords:
         coords["snapshot_k"] = ("snap", ds["snapshot_k"].values)
@@ -236,8 +236,6 @@ def ensemble_coarsening(obs, ds, gamma: float, *, seed_dim: str = "seed",
     census = {}
     for name in ("heaps", "gas_fraction", "mean_heap_mass"):
         v = o[name].transpose(seed_dim, "snap").values[ok_runs].astype(np.float64)
-        if name == "heaps":
-            v = np.where(v < 0, np.nan, v)
         m, se = _mean_se(v)
         census[name] = m.tolist()
         census[name + "_err"] = se.tolist()
