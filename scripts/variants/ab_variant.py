@@ -7,9 +7,10 @@ The patch gives `State` a `variant` attribute that the flight kernels read at
 compile time (each State compiles its own kernels), with variants that do a
 part of the bounce twice, so that its cost shows with the same dynamics and
 the same bits: A scatters every bounce's packets a second time (into
-nq_prev, unread during a flight), B finds every landing root twice, D scans
-each row for landers twice; C counts bounces and hops per row without
-atomics; E stops a row's lander scan once all its landers are bounced. Every
+nq_prev, unread during a flight), B finds every landing root twice, D counts
+each row's landers once more over the whole row; C counts bounces and hops
+per row without atomics; E scans every row to its end for landers, as the
+flight did before 6b79721 (which stops at the last one). Every
 configuration gets its own State of the bench workload (defaults, gamma = 10,
 seed 1, one task per replica) and each shake runs in every configuration in
 turn, so slow drifts of the machine's speed hit all alike. Prints, per

@@ -315,15 +315,24 @@ def _stage4(s: ti.template(), hi: ti.template(), uo: ti.template(), ho: ti.templ
 def _bounce_row(s: ti.template(), hi: ti.template(), uo: ti.template(), ho: ti.template(),
                 fo: ti.template(), target: ti.template(), r: ti.i32, b: ti.i32, t: ti.i32,
                 step: ti.i32, dt: ti.f32, xi: ti.f32, n0sq: ti.f32,
-                n1sq: ti.f32) -> ti.i32:
-    """Bounce the landers of row t (a few per row); returns how many settled."""
+                n1sq: ti.f32, landed: ti.i32) -> ti.i32:
+    """Bounce the `landed` landers of row t (a few per row, counted by `_stage4`);
+    returns how many settled.
+
+    The scan stops at the last lander (a bounce writes only its own site, so
+    the count stays right): about 2% less flight time at L = 512 than
+    scanning the whole row, same bits (scripts/variants, variant E)."""
     L = ti.static(s.nq.shape[1])
     uc = t & 7
     settled = 0
-    for j in range(L):
+    left = landed
+    j = 0
+    while left > 0 and j < L:  # j < L: never past the row, whatever the count says
         if fo[r, t, j] != 0 and ho[r, t, j] < 0.0:
             settled += 1 - _land(s, r, t, j, s.ring_u[r, b, uc, j + 1], hi[r, t, j], step, dt,
                                  xi, n0sq, n1sq, uo, ho, fo, target)
+            left -= 1
+        j += 1
     return settled
 
 
@@ -358,7 +367,7 @@ def _advance_rows(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32,
             n = fl[0]
             if fl[1] > 0:
                 n -= _bounce_row(s, hi, uo, ho, fo, target, r, b, row, step, dt, xi,
-                                 n0sq, n1sq)
+                                 n0sq, n1sq, fl[1])
             flying += n
             if row == i0:
                 first = n
