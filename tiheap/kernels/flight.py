@@ -321,7 +321,7 @@ def _bounce_row(s: ti.template(), hi: ti.template(), uo: ti.template(), ho: ti.t
 
     The scan stops at the last lander (a bounce writes only its own site, so
     the count stays right): about 2% less flight time at L = 512 than
-    scanning the whole row, same bits (scripts/variants, variant E)."""
+    scanning the whole row, same bits (scripts/variants/README.md, variant E)."""
     L = ti.static(s.nq.shape[1])
     uc = t & 7
     settled = 0
