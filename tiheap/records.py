@@ -14,9 +14,12 @@ from __future__ import annotations
 
 import csv
 import io
-from collections.abc import Mapping
+import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from .errors import DataError, read_failure
 
@@ -121,6 +124,15 @@ INT_COLUMNS = frozenset(c for c, f in ShakeRecord.__dataclass_fields__.items()
 #: MISSING, so the datasets hold it as float64 (NaN where missing); a column
 #: this tiheap does not know is read as a float.
 _INT_CELLS = INT_COLUMNS | {"heaps"}
+
+
+def column_array(column: str, values: Iterable[Value]) -> np.ndarray:
+    """One series column as the store and the datasets hold it: an integer core
+    column (`INT_COLUMNS`) as int64, any other as float64 with NaN for MISSING
+    (a shake its observer skipped)."""
+    if column in INT_COLUMNS:
+        return np.array(list(values), dtype=np.int64)
+    return np.array([math.nan if v is MISSING else v for v in values], dtype=np.float64)
 
 
 def parse_value(column: str, text: str | int | float | None) -> Value:

@@ -28,7 +28,7 @@ import xarray as xr
 
 from ..errors import UserError
 from ..params import Params, names
-from ..records import INT_COLUMNS, LEGACY_MISSING, OBSERVABLE_COLUMNS, read_series
+from ..records import LEGACY_MISSING, OBSERVABLE_COLUMNS, column_array, read_series
 from . import store as _store
 
 #: The axis that makes the columns of a snapshot grid.
@@ -82,10 +82,7 @@ def open_run_dir(path: str | Path) -> xr.Dataset:
     # A core column keeps its type; an observer's is float64, NaN where the
     # observer skipped the shake (an empty cell, or -1 in an older run's
     # coarsening columns: read_series reads both as MISSING).
-    cols: dict[str, np.ndarray] = {
-        name: np.array([r[name] for r in body], dtype=np.int64) if name in INT_COLUMNS
-        else np.array([math.nan if r[name] is None else r[name] for r in body], np.float64)
-        for name in header}
+    cols = {name: column_array(name, [r[name] for r in body]) for name in header}
     if "k" not in cols:
         raise UserError(f"{path / 'series.csv'} has no k column")
     attrs: dict[str, Any] = {"source": str(path)}

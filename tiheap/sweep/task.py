@@ -27,7 +27,7 @@ from ..batch import Batch
 from ..callbacks import Callback
 from ..params import Params
 from ..progress import TaskReporter
-from ..records import INT_COLUMNS, REQUIRED_COLUMNS, default_observe_every
+from ..records import column_array, default_observe_every
 from ..schedules import AtShakes, Schedule
 from ..simulation import Simulation
 from . import store
@@ -183,15 +183,7 @@ def series_arrays(records: list, columns: Sequence[str]) -> dict[str, np.ndarray
     float64 with NaN where the observer skipped the shake (MISSING)."""
     cols = [*columns, *(["wall_s"] if "wall_s" not in columns else [])]
     d = [r.as_dict() for r in records]
-    out = {}
-    for c in cols:
-        if c in REQUIRED_COLUMNS:
-            out[c] = np.asarray([x[c] for x in d],
-                                dtype=np.int64 if c in INT_COLUMNS else np.float64)
-        else:
-            out[c] = np.asarray([np.nan if x.get(c) is None else x[c] for x in d],
-                                dtype=np.float64)
-    return out
+    return {c: column_array(c, [x.get(c) for x in d]) for c in cols}
 
 
 def _write(store_path: str, run_id: str, params: Any, coords: dict[str, Any] | None,
