@@ -134,15 +134,16 @@ def _tally(s: ti.template()):
     One task: every top-level statement or loop of a kernel is a separate
     pass with a fixed cost, and there are only R replicas to visit."""
     for _ in range(1):
-        s.unrelaxed[None] = 0
+        unrelaxed = 0
         for r in range(s.seed.shape[0]):
             if s.relaxed[r] == 0:
                 if s.active[r] != 0:
                     s.sweeps[r] += 1
-                    s.unrelaxed[None] += 1
+                    unrelaxed += 1
                 else:
                     s.relaxed[r] = 1
             s.active[r] = 0
+        s.unrelaxed[None] = unrelaxed
 
 
 @ti.kernel
@@ -275,9 +276,10 @@ def sweeps_replicas(s: ti.template(), npairs: ti.i32, sc: ti.f32, stop2: ti.f32,
                     s.sweeps[r] += 1
             p += 1
     for _ in range(1):
-        s.unrelaxed[None] = 0
+        unrelaxed = 0
         for r in range(s.seed.shape[0]):
-            s.unrelaxed[None] += 1 - s.relaxed[r]
+            unrelaxed += 1 - s.relaxed[r]
+        s.unrelaxed[None] = unrelaxed
 
 
 @ti.func
@@ -322,7 +324,7 @@ def sweeps_rows(s: ti.template(), npairs: ti.template(), sweep0: ti.i32, sc: ti.
                     s.av_steep[r, k % 2, b] = _sweep_rows(
                         s, src, dst, r, b, b * L // nb, (b + 1) * L // nb, sc, stop2, beta, edt)
     for _ in range(1):  # one task: the last sweep's flags, and the count
-        s.unrelaxed[None] = 0
+        unrelaxed = 0
         for r in range(s.seed.shape[0]):
             if s.relaxed[r] == 0:
                 n = sweep0 + 2 * npairs
@@ -330,7 +332,8 @@ def sweeps_rows(s: ti.template(), npairs: ti.template(), sweep0: ti.i32, sc: ti.
                     _relaxed_before(s, r, n)
                 else:
                     s.sweeps[r] = n
-                    s.unrelaxed[None] += 1
+                    unrelaxed += 1
+        s.unrelaxed[None] = unrelaxed
 
 
 @ti.kernel

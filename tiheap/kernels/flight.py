@@ -203,14 +203,15 @@ def _tally_flying(s: ti.template(), parts: ti.template()):
     """flying_count, busy and flying_total from per-part counts parts[r, :] (rows
     or row blocks), in one task (each top-level statement would be a pass)."""
     for _ in range(1):
-        s.flying_total[None] = 0
+        total = 0
         for r in range(s.seed.shape[0]):
             c = 0
             for x in range(parts.shape[1]):
                 c += parts[r, x]
             s.flying_count[r] = c
             s.busy[r] = 1 if c > 0 else 0
-            s.flying_total[None] += c
+            total += c
+        s.flying_total[None] = total
 
 
 # ---- row pipeline (CPU schedules) -------------------------------------------------------
@@ -484,9 +485,10 @@ def steps_replicas(s: ti.template(), npairs: ti.i32, step0: ti.i32, dt: ti.f32, 
             s.flying_count[r] = flying
             s.busy[r] = 1 if flying > 0 else 0
     for _ in range(1):
-        s.flying_total[None] = 0
+        total = 0
         for r in range(s.seed.shape[0]):
-            s.flying_total[None] += s.flying_count[r]
+            total += s.flying_count[r]
+        s.flying_total[None] = total
 
 
 # ---- one thread per site (GPU schedule) -------------------------------------------------
