@@ -36,7 +36,8 @@ PACKAGE = "tiheap"
 #: Floors, low to high. A unit may import units of lower floors only.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors",),  # the error types, nothing of tiheap
-    ("provenance", "records", "schedules"),  # plain facts (records name their errors)
+    ("devices", "provenance", "records", "schedules"),  # plain facts (records name their
+    # errors; devices: the GPU devices, asked of the Vulkan and CUDA drivers by ctypes)
     ("callbacks", "params"),  # the callback protocol; the run description
     ("analysis", "backend"),  # NumPy/SciPy analysis; the choice of arch
     ("kernels", "observers", "state"),  # Taichi; observer plug-ins (host NumPy, below the loop)

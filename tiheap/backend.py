@@ -1,9 +1,13 @@
 """Choosing and starting the Taichi architecture, once per process.
 
 `init(arch, threads)` is the only place that calls `ti.init`. A user's `gpu`
-tries CUDA then Vulkan and falls back to the CPU with a warning (Taichi's own
-`ti.gpu` and its OpenGL backend crash a headless machine, so they are never
-used). An arch named explicitly that cannot start is a `BackendError`.
+tries CUDA then Vulkan and falls back to the CPU with a one-line warning
+(Taichi's own `ti.gpu` and its OpenGL backend crash a headless machine, so they
+are never used). Before it starts Vulkan for `gpu`, it asks the Vulkan loader
+which device Taichi would pick (`tiheap.devices`): a CPU emulation (llvmpipe /
+lavapipe, SwiftShader) is passed over for the native CPU backend, so `gpu`
+never runs silently on a software device; `--arch vulkan` still runs on one.
+An arch named explicitly that cannot start is a `BackendError`.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import sys
 import warnings
 from dataclasses import dataclass
 
+from . import devices
 from .errors import BackendError
 
 # Set before taichi is imported anywhere: no network version check, no banner.
@@ -22,16 +27,29 @@ os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
 
 #: The arch names a user may ask for (the CLI's choices; configs and sweep files):
-#: gpu means cuda, else vulkan, else the CPU with a warning.
+#: gpu means cuda, else vulkan on a real GPU, else the CPU with a warning.
 ARCHES = ("cpu", "cuda", "vulkan", "metal", "gpu")
+
+#: A device type (`devices.DEVICE_TYPES`, or a CUDA GPU's) in words.
+_TYPE_WORDS = {"discrete": "a discrete GPU", "integrated": "an integrated GPU",
+               "virtual": "a virtual GPU", "cpu": "a CPU emulation",
+               "other": "a device of another type"}
 
 
 @dataclass(frozen=True)
 class Architecture:
-    """What actually runs: the arch's name and the CPU thread count (or None)."""
+    """What actually runs: the arch's name, the CPU thread count (or None) and,
+    on a GPU arch, the device's name and type (None: not known, and on the CPU).
+
+    `device_type` is a `devices.DEVICE_TYPES` word ("discrete", "integrated",
+    "virtual", "cpu" for a CPU emulation, "other"); a CUDA GPU is "discrete"
+    or "integrated".
+    """
 
     name: str
     threads: int | None
+    device: str | None = None
+    device_type: str | None = None
 
     @property
     def is_cpu(self) -> bool:
@@ -40,7 +58,17 @@ class Architecture:
     def describe(self) -> str:
         if self.is_cpu:
             return f"cpu ({self.threads} thread{'s' if self.threads != 1 else ''})"
-        return self.name
+        if self.device is None:
+            return self.name
+        kind = _TYPE_WORDS.get(self.device_type or "", "")
+        return f"{self.name}: {self.device}" + (f", {kind}" if kind else "")
+
+    def device_record(self) -> dict[str, str]:
+        """params.toml's device keys: {} on the CPU backend, else the device's
+        name and type ("unknown" where it could not be found)."""
+        if self.is_cpu:
+            return {}
+        return {"device": self.device or "unknown", "device_type": self.device_type or "unknown"}
 
 
 _current: Architecture | None = None
@@ -80,20 +108,88 @@ def init(arch: str = "cpu", threads: int | None = None) -> Architecture:
         warnings.warn(f"TI_ARCH={os.environ['TI_ARCH']} is set and ignored; "
                       f"tiheap uses --arch", stacklevel=2)
         os.environ.pop("TI_ARCH")
-    candidates = {"gpu": ["cuda", "vulkan"]}.get(arch, [arch])
-    failures = []
-    for name in candidates:
-        try:
-            _current = _start(name, threads)
-            return _current
-        except BackendError as e:
-            failures.append(str(e))
     if arch == "gpu":
-        print(f"tiheap: no GPU backend available ({'; '.join(failures)}); "
-              f"falling back to cpu", file=sys.stderr)
-        _current = _start("cpu", threads or os.cpu_count() or 1)
-        return _current
-    raise BackendError(failures[0])
+        _current = _init_gpu(threads)
+    else:
+        _current = _with_device(_start(arch, threads))
+    return _current
+
+
+def _init_gpu(threads: int | None) -> Architecture:
+    """cuda; else vulkan if Taichi would start it on a real GPU; else the CPU,
+    with one line on stderr saying why."""
+    try:
+        return _with_device(_start("cuda", threads))
+    except BackendError as e:
+        cuda_failure = str(e)
+    arch, device, message = choose_gpu(_query_vulkan(), devices.visible_device(), cuda_failure)
+    if arch == "vulkan":
+        try:
+            started = _start("vulkan", threads)
+            if device is None:
+                return _with_device(started)
+            return Architecture(started.name, started.threads, device.name, device.type)
+        except BackendError as e:
+            message = no_gpu_message([cuda_failure, str(e)])
+    print(message, file=sys.stderr)
+    return _start("cpu", threads or os.cpu_count() or 1)
+
+
+def _query_vulkan() -> list[devices.VulkanDevice] | None:
+    """The loader's Vulkan devices; None where tiheap cannot ask (macOS, whose
+    Vulkan is Taichi's own MoltenVK: Apple GPUs only)."""
+    if sys.platform == "darwin":
+        return None
+    return devices.vulkan_devices()
+
+
+def choose_gpu(vulkan: list[devices.VulkanDevice] | None, visible: str | None = None,
+               cuda_failure: str | None = None
+               ) -> tuple[str, devices.VulkanDevice | None, str | None]:
+    """What `gpu` runs once CUDA failed: ("vulkan", the device Taichi would use
+    or None where `vulkan` is None (not known), None) or ("cpu", None, the one
+    line for stderr). `vulkan`: the loader's devices in order (`devices.
+    vulkan_devices`); `visible`: TI_VISIBLE_DEVICE. A pure function."""
+    if vulkan is None:
+        return "vulkan", None, None
+    device = devices.taichi_vulkan_device(vulkan, visible)
+    if device is None:
+        why = ("no Vulkan device found" if not vulkan else
+               "no Vulkan device with a compute queue")
+        return "cpu", None, no_gpu_message([cuda_failure, f"arch vulkan: {why}"])
+    if not device.is_cpu:
+        return "vulkan", device, None
+    if len(vulkan) == 1:
+        which = f"the only Vulkan device is {device.name}"
+    elif all(d.is_cpu for d in vulkan):
+        which = (f"every Vulkan device is a CPU emulation "
+                 f"({', '.join(d.name for d in vulkan)}); Taichi would use {device.name}")
+    else:
+        named = (f" (TI_VISIBLE_DEVICE={visible.strip()})"
+                 if visible and visible.strip() else "")
+        which = f"the Vulkan device Taichi would use{named} is {device.name}"
+    no_cuda = "no CUDA GPU, and " if cuda_failure is not None else ""
+    return "cpu", None, (f"tiheap: {no_cuda}{which}, a CPU emulation; falling back to cpu, "
+                         f"the native backend (ask for --arch vulkan to use it)")
+
+
+def no_gpu_message(failures: list[str | None]) -> str:
+    """The one line of a `gpu` that found no GPU backend at all."""
+    why = "; ".join(f for f in failures if f)
+    return f"tiheap: no GPU backend available ({why}); falling back to cpu"
+
+
+def _with_device(arch: Architecture) -> Architecture:
+    """`arch` with its device's name and type, where they can be found."""
+    found = None
+    if arch.name == "cuda":
+        found = devices.cuda_device()
+    elif arch.name == "vulkan":
+        d = devices.taichi_vulkan_device(_query_vulkan() or [], devices.visible_device())
+        found = (d.name, d.type) if d is not None else None
+    if found is None:
+        return arch
+    return Architecture(arch.name, arch.threads, *found)
 
 
 def _start(name: str, threads: int | None) -> Architecture:

@@ -73,8 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "movie, final.npz and params.toml into a fresh output directory.")
     g = run.add_argument_group("machine")
     g.add_argument("--arch", default=None, choices=ARCHES,
-                   help="Taichi backend (default: cpu); gpu tries cuda then vulkan, then "
-                   "falls back to cpu")
+                   help="Taichi backend (default: cpu); gpu tries cuda, then vulkan on a "
+                   "real GPU (a CPU emulation such as llvmpipe is passed over: ask for vulkan "
+                   "to use one), then falls back to cpu")
     g.add_argument("--threads", type=_number(int), default=None,
                    help="CPU threads (default: all cores)")
     g = run.add_argument_group("model parameters (units: a, U0, U0/g; see docs/model.md)")

@@ -94,6 +94,7 @@ def run_job(params: Params, opts: RunOptions) -> RunResult:
     every = opts.frame_every or auto_frame_every(params.shakes)
     rundir.write_params(out, params, {
         "arch": opts.arch, "arch_used": arch.name, "threads_used": arch.threads or 0,
+        **arch.device_record(),
         "frame_every": every, "movie": opts.movie,
         "checkpoint_every": opts.checkpoint_every, "observe_every": sim.observe_every})
     return _drive(sim, out, opts, arch, every, t0, resume_at=None)
@@ -151,9 +152,12 @@ def resume_job(out: Path, opts: RunOptions, shakes: int | None = None,
     sim.restore(ck.nq, ck.k, [record_from_row(r) for r in rows])
     rundir.write_params(out, params, {
         "arch": opts.arch, "arch_used": arch.name, "threads_used": arch.threads or 0,
+        **arch.device_record(),
         "frame_every": every, "movie": opts.movie,
         "checkpoint_every": opts.checkpoint_every, "observe_every": sim.observe_every,
-        "resumed_from": ck.k})
+        # The arch the checkpoint was written on: where it is not arch_used, the
+        # run is statistically, not bitwise, one uninterrupted run.
+        "resumed_from": ck.k, "checkpoint_arch": ck.arch})
     return _drive(sim, out, opts, arch, every, t0, resume_at=ck.k)
 
 

@@ -317,7 +317,7 @@ def _validate(p: Params) -> None:
 RUN_OPTIONS = ("arch", "threads", "out", "frame_every", "movie", "quiet", "checkpoint_every")
 #: Provenance keys that tiheap writes into params.toml; ignored on load.
 PROVENANCE = ("tiheap_version", "git_revision", "arch_used", "threads_used", "created",
-              "resumed_from", "observe_every")
+              "resumed_from", "observe_every", "device", "device_type", "checkpoint_arch")
 
 
 def load_config(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:

@@ -6,7 +6,8 @@ Layout (a plain zarr v3 hierarchy; any zarr reader can open it)::
       zarr.json             root group; attrs["tiheap_sweep"]: format, spec
                             (base, axes, snapshots, run), axes, base_params, runs
       <run_id>/zarr.json    group attrs: params, coords, run_id, tiheap_version,
-                            git_revision, arch, threads, wall_s, shake_wall_s,
+                            git_revision, arch, device and device_type (GPU
+                            archs), threads, wall_s, shake_wall_s,
                             created, host, series_columns, complete, manifest
       <run_id>/<column>     one 1-d array of length K+1 per series column (k, V, ...)
                             and wall_s: a core column as int64 or float64, an

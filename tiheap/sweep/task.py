@@ -199,6 +199,7 @@ def _write(store_path: str, run_id: str, params: Any, coords: dict[str, Any] | N
         "coords": dict(coords or {}),
         **provenance.stamp(),
         "arch": running.name,
+        **running.device_record(),  # device, device_type: on a GPU arch only
         "threads": running.threads or 0,
         "batch": batch,  # replicas simulated together with this run (1: alone)
         # Coarsening columns every this many shakes (the runs above use the default).
