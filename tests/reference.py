@@ -141,16 +141,19 @@ def n_of(q) -> np.float32:
 
 
 def init_layer(p) -> np.ndarray:
-    """Initial quanta: n = nbar (1 + delta (2 x - 1)), floor(n Q + 0.5)."""
+    """Initial quanta, integers only: lo + floor(x24 (hi - lo) / 2^24), where lo and
+    hi are the quanta nearest nbar (1 - delta) and nbar (1 + delta) (float64,
+    halves up) and x24 the top 24 bits of the site's hash."""
     a = _args(p)
     L = a.L
+    lo = math.floor(float(p.nbar) * (1.0 - float(p.delta)) * Q + 0.5)
+    hi = math.floor(float(p.nbar) * (1.0 + float(p.delta)) * Q + 0.5)
     k = key(a.seed, STREAM_INIT)
     nq = np.zeros((L, L), dtype=np.int64)
     for i in range(L):
         for j in range(L):
-            x = u01(combine(k, i * L + j))
-            n = a.nbar * (F(1.0) + a.delta * (F(2.0) * x - F(1.0)))
-            nq[i, j] = int(np.floor(n * F(Q) + F(0.5)))
+            x24 = combine(k, i * L + j) >> 8
+            nq[i, j] = lo + (x24 * (hi - lo)) // (1 << 24)  # Python ints: exact
     return nq
 
 

@@ -13,6 +13,8 @@ do not). Heights and velocities are f32.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import taichi as ti
 from taichi.lang.util import to_numpy_type
@@ -92,8 +94,11 @@ class State:
         # Per replica: what differs between replicas, and per-shake results.
         self.seed = ti.field(ti.u32, R)
         self.gamma = ti.field(ti.f32, R)
-        self.nbar = ti.field(ti.f32, R)
-        self.delta = ti.field(ti.f32, R)
+        # The initial layer in quanta: uniform on [init_lo, init_lo + init_span)
+        # (`initial_quanta`), drawn in integer arithmetic only, so every device
+        # gives the same bits (a float formula did not: see kernels/observe.py).
+        self.init_lo = ti.field(ti.i32, R)
+        self.init_span = ti.field(ti.i32, R)
         self.flying_count = ti.field(ti.i32, R)  # sites in the air after the last launch
         self.busy = ti.field(ti.i32, R)  # 1 while anything flies: gates the flight passes
         self.t_settle = ti.field(ti.f32, R)  # time of the last settling this shake
@@ -120,8 +125,11 @@ class State:
 
     def set_replicas(self, seeds, gammas, nbars, deltas) -> None:
         """What differs between replicas: one value of each per replica."""
+        lo_span = [initial_quanta(nb, d) for nb, d in zip(np.ravel(nbars), np.ravel(deltas),
+                                                           strict=True)]
+        lo, span = (np.array(x, dtype=np.int64) for x in zip(*lo_span, strict=True))
         for f, v, dt in ((self.seed, seeds, np.uint32), (self.gamma, gammas, np.float32),
-                         (self.nbar, nbars, np.float32), (self.delta, deltas, np.float32)):
+                         (self.init_lo, lo, np.int32), (self.init_span, span, np.int32)):
             a = np.asarray(v, dtype=dt).reshape(-1)
             if a.size != self.R:
                 raise ValueError(f"{a.size} values for {self.R} replicas")
@@ -183,6 +191,16 @@ class State:
             self.blk_skip.fill(0)
 
 
+
+
+def initial_quanta(nbar: float, delta: float) -> tuple[int, int]:
+    """(lo, span) of the initial layer in quanta: the nearest quanta to
+    nbar (1 - delta) and nbar (1 + delta) (float64, halves up) are lo and
+    lo + span, and a site gets lo + floor(x24 span / 2^24) for its 24-bit
+    uniform integer x24 (kernels/observe.init_layer), uniform on [lo, lo + span)."""
+    lo = math.floor(float(nbar) * (1.0 - float(delta)) * QUANTA_PER_GRAIN + 0.5)
+    hi = math.floor(float(nbar) * (1.0 + float(delta)) * QUANTA_PER_GRAIN + 0.5)
+    return lo, hi - lo
 
 
 def _threads() -> int:

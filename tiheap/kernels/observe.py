@@ -7,19 +7,24 @@ any thread count; the host adds each replica's L row sums in NumPy.
 import taichi as ti
 
 from . import rng
-from .hop import INV_Q, Q
+from .hop import INV_Q
 
 
 @ti.kernel
 def init_layer(s: ti.template()):
-    """n uniform in [nbar(1 - delta), nbar(1 + delta)], rounded to quanta, with
-    each replica's own seed, nbar and delta; at rest."""
+    """n uniform in [nbar(1 - delta), nbar(1 + delta)] to the quantum, with each
+    replica's own seed, nbar and delta (`state.initial_quanta`); at rest.
+
+    Integer arithmetic only: the float formula floor(nbar (1 + delta (2x - 1))
+    Q + 0.5) it replaces gave other quanta on Vulkan at about 1 site in 600
+    (those where n Q is a half-integer: the device may fuse and reassociate
+    the multiply-adds, which SPIR-V allows and Taichi does not forbid)."""
     L = s.nq.shape[1]
     for r, i, j in s.nq:
         k = rng.key(s.seed[r], ti.u32(rng.STREAM_INIT))
-        x = rng.uniform01(rng.combine(k, ti.cast(i * L + j, ti.u32)))
-        n = s.nbar[r] * (1.0 + s.delta[r] * (2.0 * x - 1.0))
-        s.nq[r, i, j] = ti.cast(ti.floor(n * Q + 0.5), ti.i32)
+        x24 = rng.combine(k, ti.cast(i * L + j, ti.u32)) >> 8
+        part = (ti.cast(x24, ti.i64) * ti.cast(s.init_span[r], ti.i64)) >> 24
+        s.nq[r, i, j] = s.init_lo[r] + ti.cast(part, ti.i32)
         _at_rest(s, r, i, j)
 
 
