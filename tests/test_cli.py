@@ -325,3 +325,13 @@ def test_bench_reference_L_is_accepted_and_does_nothing(flag, monkeypatch, capsy
     with pytest.raises(SystemExit):
         cli.main(["bench", "--help"])
     assert "deprecated, does nothing" in " ".join(capsys.readouterr().out.split())
+
+
+def test_resume_defaults_to_the_arch_the_run_used(tmp_path):
+    """A resume without --arch continues on the arch the run ran on ([run] arch_used,
+    provenance that load_config drops): a vulkan run once resumed on the cpu."""
+    from tiheap.cli import _previous_run_options
+
+    (tmp_path / "params.toml").write_text('L = 16\n[run]\narch = "gpu"\narch_used = "vulkan"\n')
+    assert _previous_run_options(tmp_path)["arch_used"] == "vulkan"
+    assert _previous_run_options(tmp_path / "nowhere") == {}

@@ -23,6 +23,7 @@ from .params import (
     Params,
     default_dt,
     load_config,
+    read_toml,
     xi_from_grain_diameter,
 )
 from .sweep.command import add_sweep_parser, sweep_command
@@ -325,10 +326,15 @@ def _resume_request(args: argparse.Namespace) -> tuple[dict, dict]:
 
 
 def _previous_run_options(directory: Path) -> dict:
+    """The run options of the run in `directory`, with the arch it ran on
+    (`arch_used`, provenance that load_config drops): a resume's default arch."""
     try:
-        return load_config(Path(directory) / "params.toml")[1]
+        path = Path(directory) / "params.toml"
+        opts = load_config(path)[1]
+        used = read_toml(path).get("run", {}).get("arch_used")
     except UserError:
         return {}  # resume_job reports the missing or broken run directory
+    return {**opts, "arch_used": used} if isinstance(used, str) else opts
 
 
 def main(argv: list[str] | None = None) -> int:
