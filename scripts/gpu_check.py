@@ -1,21 +1,23 @@
-"""The GPU check, prepared to run in one go on a machine with an NVIDIA GPU.
+"""The GPU check, prepared to run in one go on a machine with a GPU (or on a Vulkan device).
 
-    python scripts/gpu_check.py [--seeds 8] [--L 256] [--shakes 20] [--bench-L 4096 16384]
-                                [--out gpu_check.json]
+    python scripts/gpu_check.py [--arch cuda] [--seeds 8] [--L 256] [--shakes 20]
+                                [--bench-L 4096 16384 | --no-bench] [--out gpu_check.json]
 
-1. Correctness: the same ensemble (defaults, gamma = 10, `seeds` seeds, L, K
-   shakes) on the CPU and on CUDA, each in its own process. CPU and CUDA are
-   not bit-identical (fused multiply-adds on the GPU), so the check is
-   statistical: for every k the difference of the ensemble means of ln V,
-   divided by its standard error, must stay within 4 (a z-score), and mass
-   must be exact on both.
-2. Timing: `tiheap bench` on CUDA at the given L (first shakes, compilation
-   excluded), with the effective GB/s of the flight kernels against the
-   card's datasheet bandwidth (H100 SXM 3.35 TB/s), and 50 batched replicas
-   at L = 128 against the same runs one after another.
+1. Correctness: the same seeds (defaults, gamma = 10, `seeds` seeds, L, K
+   shakes, all seeds as replicas of one batch) on the CPU and on `arch`, each
+   in its own process, paired by seed. For every k: how many seeds give
+   exactly the CPU's ln V, and the mean and standard error of the per-seed
+   difference of ln V; the check passes when mass is exact on both and every
+   k's paired z-score (mean / standard error; 0 where every seed agrees) is
+   within 3.
+2. Timing (unless --no-bench): `tiheap bench` on `arch` at the given L (first
+   shakes, compilation excluded), with the effective GB/s of the flight kernels
+   against the card's datasheet bandwidth (H100 SXM 3.35 TB/s), and 50 batched
+   replicas at L = 128 against the same runs one after another.
 
 Prints a summary and writes everything to --out. Exit code 1 if the
-correctness check fails, 2 if CUDA is not available.
+correctness check fails, 2 if the arch is not available. The gpu set
+(tests/test_gpu_runs.py) runs it on the Vulkan device at a small size.
 """
 
 from __future__ import annotations
@@ -38,9 +40,9 @@ a = tiheap.init(arch)
 out = {"arch": a.describe(), "V": [], "drift": []}
 # All seeds as replicas of one batch: this also exercises the batched path.
 with Batch([Params(L=L, gamma=10.0, shakes=K, seed=seed) for seed in range(seeds)]) as b:
-    for recs in b.run():
-        out["V"].append([r.V for r in recs])
-        out["drift"].append(max(abs(r.mass_drift) for r in recs))
+    b.run(K)
+    out["V"] = [[recs[k].V for recs in b.records] for k in range(K + 1)]  # (K + 1, seeds)
+    out["drift"] = [max(abs(r.mass_drift) for r in recs) for recs in b.records]
 print(json.dumps(out))
 """
 
@@ -53,37 +55,55 @@ def ensemble(arch: str, L: int, K: int, seeds: int) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def paired(cpu: dict, gpu: dict) -> dict:
+    """Per k: seeds with the CPU's exact ln V, and the mean, standard error and z of
+    the per-seed difference of ln V (gpu - cpu)."""
+    lc, lg = np.log(np.array(cpu["V"])), np.log(np.array(gpu["V"]))  # (K + 1, seeds)
+    d = lg - lc
+    se = d.std(axis=1, ddof=1) / np.sqrt(d.shape[1]) if d.shape[1] > 1 else np.zeros(len(d))
+    z = np.divide(d.mean(axis=1), se, out=np.zeros(len(d)), where=se > 0)
+    return {"identical": (d == 0).sum(axis=1).tolist(), "mean": d.mean(axis=1).tolist(),
+            "se": se.tolist(), "z": z.tolist()}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--arch", default="cuda", choices=["cuda", "vulkan", "metal"])
     ap.add_argument("--seeds", type=int, default=8)
     ap.add_argument("--L", type=int, default=256)
     ap.add_argument("--shakes", type=int, default=20)
     ap.add_argument("--bench-L", type=int, nargs="+", default=[4096, 16384])
+    ap.add_argument("--no-bench", action="store_true", help="the correctness check only")
     ap.add_argument("--bench-shakes", type=int, default=2)
     ap.add_argument("--card-GBps", type=float, default=3350.0, help="datasheet bandwidth")
     ap.add_argument("--out", type=Path, default=Path("gpu_check.json"))
     args = ap.parse_args()
     try:
-        gpu = ensemble("cuda", args.L, args.shakes, args.seeds)
+        gpu = ensemble(args.arch, args.L, args.shakes, args.seeds)
     except RuntimeError as e:
-        print(f"CUDA not available or failed: {e}", file=sys.stderr)
+        print(f"{args.arch} not available or failed: {e}", file=sys.stderr)
         return 2
     cpu = ensemble("cpu", args.L, args.shakes, args.seeds)
-    lc, lg = np.log(np.array(cpu["V"])), np.log(np.array(gpu["V"]))
-    se = np.sqrt(lc.var(axis=0, ddof=1) / len(lc) + lg.var(axis=0, ddof=1) / len(lg))
-    z = np.where(se > 0, (lg.mean(axis=0) - lc.mean(axis=0)) / np.where(se > 0, se, 1), 0.0)
-    ok = bool(np.all(np.abs(z) < 4) and max(cpu["drift"]) == 0 and max(gpu["drift"]) == 0)
+    pair = paired(cpu, gpu)
+    z_max = float(np.abs(pair["z"]).max())
+    ok = bool(z_max < 3 and max(cpu["drift"]) == 0 and max(gpu["drift"]) == 0)
     result = {"ensemble": {"L": args.L, "shakes": args.shakes, "seeds": args.seeds,
-                           "cpu": cpu["arch"], "gpu": gpu["arch"],
-                           "mean_lnV_cpu": lc.mean(axis=0).tolist(),
-                           "mean_lnV_gpu": lg.mean(axis=0).tolist(),
-                           "z_max": float(np.abs(z).max()), "ok": ok,
-                           "first_shake_identical": bool(np.array_equal(lc[:, 1], lg[:, 1]))}}
-    print(f"ensemble L = {args.L}, {args.seeds} seeds, {args.shakes} shakes: "
-          f"max |z| of mean ln V = {np.abs(z).max():.2f} -> {'OK' if ok else 'FAIL'}")
-    b = subprocess.run([sys.executable, "-m", "tiheap", "bench", "--arch", "cuda", "--L",
+                           "cpu": cpu["arch"], "gpu": gpu["arch"], "paired": pair,
+                           "z_max": z_max, "ok": ok}}
+    print(f"{gpu['arch']} against {cpu['arch']}: L = {args.L}, {args.seeds} seeds paired, "
+          f"{args.shakes} shakes")
+    print("   k  identical  mean d lnV   s.e.      z")
+    for k in range(args.shakes + 1):
+        print(f"{k:4d}  {pair['identical'][k]:5d}/{args.seeds:<4d} {pair['mean'][k]:+.2e}  "
+              f"{pair['se'][k]:.1e}  {pair['z'][k]:+.2f}")
+    print(f"max |z| = {z_max:.2f}, mass exact on both: "
+          f"{max(cpu['drift']) == 0 and max(gpu['drift']) == 0} -> {'OK' if ok else 'FAIL'}")
+    if args.no_bench:
+        args.out.write_text(json.dumps(result, indent=1))
+        return 0 if ok else 1
+    b = subprocess.run([sys.executable, "-m", "tiheap", "bench", "--arch", args.arch, "--L",
                         *map(str, args.bench_L), "--shakes", str(args.bench_shakes),
-                        "--repeats", "1", "--reference-L", "0", "--replicas", "50",
+                        "--repeats", "1", "--replicas", "50",
                         "--json", "bench_gpu.json"],
                        capture_output=True, text=True)
     print(b.stdout)

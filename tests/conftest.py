@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import taichi as ti
+from gpu_support import vulkan  # noqa: F401  (the gpu set's fixture)
 
 import tiheap.backend
 from tiheap.kernels import hop, lattice
@@ -140,3 +141,18 @@ def scatter_all(s, seed: int, shake: int, pending: np.ndarray, rmax: np.ndarray,
     _scatter_kernel(s, np.ascontiguousarray(pending, np.int32),
                     np.ascontiguousarray(rmax, np.float32),
                     np.ascontiguousarray(nbounce, np.int32), shake)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """In the gpu set (tests/test_gpu_*.py) a skip is a failure where a Vulkan
+    device exists: the set must really have run where it could."""
+    outcome = yield
+    report = outcome.get_result()
+    if report.skipped and "gpu" in item.keywords:
+        from gpu_support import vulkan_device
+
+        if vulkan_device() is not None:
+            report.outcome = "failed"
+            report.longrepr = (f"{item.nodeid} skipped on a machine with a Vulkan device "
+                               f"({vulkan_device()}): in the gpu set a skip is a failure")
