@@ -20,7 +20,7 @@ import warnings
 from dataclasses import dataclass
 
 from . import devices
-from .errors import BackendError
+from .errors import BackendError, UserError
 
 # Set before taichi is imported anywhere: no network version check, no banner.
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
@@ -39,17 +39,21 @@ _TYPE_WORDS = {"discrete": "a discrete GPU", "integrated": "an integrated GPU",
 @dataclass(frozen=True)
 class Architecture:
     """What actually runs: the arch's name, the CPU thread count (or None) and,
-    on a GPU arch, the device's name and type (None: not known, and on the CPU).
+    on a GPU arch, the device's name and type and its memory in bytes (None: not
+    known, and on the CPU).
 
     `device_type` is a `devices.DEVICE_TYPES` word ("discrete", "integrated",
     "virtual", "cpu" for a CPU emulation, "other"); a CUDA GPU is "discrete"
-    or "integrated".
+    or "integrated". `device_memory` is the largest DEVICE_LOCAL heap of a
+    Vulkan device, the total memory of a CUDA one (`tiheap.devices`); it caps
+    the lattices a run may allocate there (`usable_device_memory`).
     """
 
     name: str
     threads: int | None
     device: str | None = None
     device_type: str | None = None
+    device_memory: int | None = None
 
     @property
     def is_cpu(self) -> bool:
@@ -69,6 +73,52 @@ class Architecture:
         if self.is_cpu:
             return {}
         return {"device": self.device or "unknown", "device_type": self.device_type or "unknown"}
+
+
+#: The share of a GPU's memory (`Architecture.device_memory`) a run's lattice
+#: fields may take: Taichi's runtime, the driver and other States need the rest.
+GPU_MEMORY_FRACTION = 0.9
+#: Set (a number of GiB, 2^30 bytes; a float) to say how much device memory
+#: tiheap's fields may take instead: for a GPU shared with others, and tests.
+GPU_MEMORY_ENV = "TIHEAP_GPU_MEMORY_GB"
+
+
+def usable_device_memory(arch: Architecture, environ=None) -> tuple[int | None, str]:
+    """(bytes of device memory the lattice fields of a run on `arch` may take,
+    where that figure comes from, in words); (None, "") where there is no cap:
+    on the CPU backend, and on a GPU whose memory is not known when
+    TIHEAP_GPU_MEMORY_GB is not set.
+
+    On a GPU arch TIHEAP_GPU_MEMORY_GB (in `environ`, default os.environ), when
+    set, is the cap; otherwise GPU_MEMORY_FRACTION of `arch.device_memory`. A
+    value that is not a number >= 0 is a UserError. A pure function.
+    """
+    if arch.is_cpu:
+        return None, ""
+    environ = os.environ if environ is None else environ
+    text = (environ.get(GPU_MEMORY_ENV) or "").strip()
+    if text:
+        try:
+            gib = float(text)
+        except ValueError:
+            gib = float("nan")
+        if not (gib >= 0 and gib < float("inf")):
+            raise UserError(f"{GPU_MEMORY_ENV} (the device memory tiheap may use, in GiB) "
+                            f"must be a number >= 0, got {text!r}"[:200])
+        return int(gib * 2**30), f"{GPU_MEMORY_ENV}={text}"
+    if not arch.device_memory:
+        return None, ""
+    return (int(GPU_MEMORY_FRACTION * arch.device_memory),
+            f"{GPU_MEMORY_FRACTION:.0%} of its {format_bytes(arch.device_memory)}; "
+            f"{GPU_MEMORY_ENV} overrides")
+
+
+def format_bytes(n: int) -> str:
+    """A size in words: '41.9 GiB', '3.3 MiB', '512.0 KiB'."""
+    for unit, size in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= size:
+            return f"{n / size:.1f} {unit}"
+    return f"{n} B"
 
 
 _current: Architecture | None = None
@@ -128,7 +178,8 @@ def _init_gpu(threads: int | None) -> Architecture:
             started = _start("vulkan", threads)
             if device is None:
                 return _with_device(started)
-            return Architecture(started.name, started.threads, device.name, device.type)
+            return Architecture(started.name, started.threads, device.name, device.type,
+                                device.memory)
         except BackendError as e:
             message = no_gpu_message([cuda_failure, str(e)])
     print(message, file=sys.stderr)
@@ -180,13 +231,14 @@ def no_gpu_message(failures: list[str | None]) -> str:
 
 
 def _with_device(arch: Architecture) -> Architecture:
-    """`arch` with its device's name and type, where they can be found."""
+    """`arch` with its device's name, type and memory, where they can be found."""
     found = None
     if arch.name == "cuda":
-        found = devices.cuda_device()
+        named = devices.cuda_device()
+        found = (*named, devices.cuda_memory()) if named is not None else None
     elif arch.name == "vulkan":
         d = devices.taichi_vulkan_device(_query_vulkan() or [], devices.visible_device())
-        found = (d.name, d.type) if d is not None else None
+        found = (d.name, d.type, d.memory) if d is not None else None
     if found is None:
         return arch
     return Architecture(arch.name, arch.threads, *found)

@@ -76,7 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--arch", default=None, choices=ARCHES,
                    help="Taichi backend (default: cpu); gpu tries cuda, then vulkan on a "
                    "real GPU (a CPU emulation such as llvmpipe is passed over: ask for vulkan "
-                   "to use one), then falls back to cpu")
+                   "to use one), then falls back to cpu; on a GPU a lattice whose fields "
+                   "need more than 90%% of the device's memory is refused "
+                   "(TIHEAP_GPU_MEMORY_GB sets the cap, in GiB)")
     g.add_argument("--threads", type=_number(int), default=None,
                    help="CPU threads (default: all cores)")
     g = run.add_argument_group("model parameters (units: a, U0, U0/g; see docs/model.md)")

@@ -15,6 +15,11 @@ picks one; `taichi_vulkan_device()` applies Taichi's own rule to that list
 
 `cuda_device()` names CUDA device 0 (the one Taichi uses) through libcuda.
 
+Device memory: `VulkanDevice.memory` is the size of the device's largest
+DEVICE_LOCAL memory heap (vkGetPhysicalDeviceMemoryProperties), and
+`cuda_memory()` the total memory of CUDA device 0 (cuDeviceTotalMem_v2), in
+bytes; None where it is not known.
+
 Nothing here raises or prints: a missing library, a failing call or no device
 gives an empty list or None. This module imports nothing of tiheap.
 """
@@ -55,6 +60,16 @@ _FEATURES_BYTES = 1024
 _OFF_WIDE_LINES = 15 * 4
 # VkQueueFamilyProperties: queueFlags, queueCount, timestampValidBits, VkExtent3D.
 _QUEUE_FAMILY_BYTES = 24
+# VkPhysicalDeviceMemoryProperties: u32 memoryTypeCount; VkMemoryType memoryTypes[32]
+# (u32 propertyFlags, u32 heapIndex: 8 bytes each); u32 memoryHeapCount at 260; then
+# VkMemoryHeap memoryHeaps[16] (VkDeviceSize size, u32 flags, 4 bytes of padding: 16
+# bytes each), whose u64 puts it at 264, not 264 - 4: 520 bytes in all.
+_MEMORY_PROPS_BYTES = 1024  # room to spare
+_OFF_HEAP_COUNT = 4 + 32 * 8
+_OFF_HEAPS = 264
+_HEAP_BYTES = 16
+_MAX_HEAPS = 16
+_VK_MEMORY_HEAP_DEVICE_LOCAL_BIT = 0x1
 
 
 class _VkApplicationInfo(ctypes.Structure):
@@ -84,6 +99,7 @@ class VulkanDevice:
     api_version: tuple[int, int, int] = (1, 3, 0)
     has_compute: bool = True  # a queue family with VK_QUEUE_COMPUTE_BIT
     wide_lines: bool = False
+    memory: int | None = None  # bytes of its largest DEVICE_LOCAL heap (None: not known)
 
     @property
     def is_cpu(self) -> bool:
@@ -141,6 +157,7 @@ def _vulkan_devices(library: str) -> list[VulkanDevice]:
     get_feats = _fn(vk, "vkGetPhysicalDeviceFeatures", None, vp, ctypes.c_char_p)
     get_queues = _fn(vk, "vkGetPhysicalDeviceQueueFamilyProperties", None, vp, u32p,
                      ctypes.c_char_p)
+    get_memory = _fn(vk, "vkGetPhysicalDeviceMemoryProperties", None, vp, ctypes.c_char_p)
 
     app = _VkApplicationInfo(sType=_VK_STRUCTURE_TYPE_APPLICATION_INFO,
                              pApplicationName=b"tiheap device query", applicationVersion=1,
@@ -175,7 +192,8 @@ def _vulkan_devices(library: str) -> list[VulkanDevice]:
                 name=name or f"Vulkan device {i}", type=DEVICE_TYPES.get(kind, "other"),
                 index=i, api_version=((api >> 22) & 0x7F, (api >> 12) & 0x3FF, api & 0xFFF),
                 has_compute=_has_compute(get_queues, h),
-                wide_lines=_u32(feats, _OFF_WIDE_LINES) != 0))
+                wide_lines=_u32(feats, _OFF_WIDE_LINES) != 0,
+                memory=_device_local_memory(get_memory, h)))
         return out
     finally:
         destroy(instance, None)
@@ -192,6 +210,22 @@ def _has_compute(get_queues, handle) -> bool:
     get_queues(handle, ctypes.byref(n), buf)
     return any(_u32(buf, _QUEUE_FAMILY_BYTES * q) & _VK_QUEUE_COMPUTE_BIT
                for q in range(min(n.value, n_max)))
+
+
+def _device_local_memory(get_memory, handle) -> int | None:
+    """Bytes of the largest DEVICE_LOCAL heap of a physical device; None if it
+    reports none (or the query fails)."""
+    try:
+        buf = ctypes.create_string_buffer(_MEMORY_PROPS_BYTES)
+        get_memory(handle, buf)
+        heaps = [(int.from_bytes(buf.raw[o:o + 8], "little"), _u32(buf, o + 8))
+                 for o in (_OFF_HEAPS + _HEAP_BYTES * i
+                           for i in range(min(_u32(buf, _OFF_HEAP_COUNT), _MAX_HEAPS)))]
+    except Exception:  # a driver without the entry point, a failing call: not known
+        return None
+    sizes = [size for size, flags in heaps
+             if flags & _VK_MEMORY_HEAP_DEVICE_LOCAL_BIT and size > 0]
+    return max(sizes) if sizes else None
 
 
 def _fn(lib, name: str, restype, *argtypes):
@@ -224,6 +258,24 @@ def cuda_device(library: str | None = None) -> tuple[str, str] | None:
         text = name.value.decode("utf-8", "replace").strip() or "CUDA device 0"
         return text, "integrated" if integrated.value else "discrete"
     except Exception:  # no driver, an old driver without a symbol: unknown
+        return None
+
+
+def cuda_memory(library: str | None = None) -> int | None:
+    """Total memory of CUDA device 0 in bytes (cuDeviceTotalMem_v2); None on
+    any failure. Never raises."""
+    try:
+        cu = ctypes.CDLL(library or LIBCUDA)
+        dev = ctypes.c_int(0)
+        if cu.cuInit(0) != 0 or cu.cuDeviceGet(ctypes.byref(dev), 0) != 0:
+            return None
+        total = ctypes.c_size_t(0)
+        total_mem = _fn(cu, "cuDeviceTotalMem_v2", ctypes.c_int,
+                        ctypes.POINTER(ctypes.c_size_t), ctypes.c_int)
+        if total_mem(ctypes.byref(total), dev) != 0 or total.value == 0:
+            return None
+        return int(total.value)
+    except Exception:  # no driver, an old driver without the symbol: unknown
         return None
 
 

@@ -13,6 +13,12 @@ class ParameterError(UserError, ValueError):
     """A run parameter that is out of range, of the wrong type, or unknown."""
 
 
+class DeviceMemoryError(ParameterError):
+    """A lattice (L and the replicas of a batch) whose Taichi fields cannot be
+    allocated: more than the device's usable memory, or more elements in one
+    field than Taichi's 32-bit indices reach (`tiheap.state.check_fits`)."""
+
+
 class DataError(UserError, ValueError):
     """A file tiheap reads back (a run's series.csv, timing.csv, a checkpoint
     against its series) that is damaged, does not fit the run, or cannot be

@@ -297,8 +297,9 @@ class ShakeLoop:
         self.arch = backend.current() or backend.init("cpu")
         from . import state as _state  # Taichi (module docstring), after backend.init
 
-        self.state = _state.acquire(params[0].L, len(params),
-                                     site_parallel=not self.arch.is_cpu)
+        L, R, site_parallel = params[0].L, len(params), not self.arch.is_cpu
+        _state.check_fits(L, R, site_parallel, self.arch)  # before Taichi fails to allocate
+        self.state = _state.acquire(L, R, site_parallel=site_parallel)
         # Hand the fields back for reuse when this object is closed or dropped.
         self._finalizer = weakref.finalize(self, _state.release, self.state)
         self.state.set_replicas([p.seed for p in params], [p.gamma for p in params],

@@ -247,6 +247,83 @@ def nbytes(state: State) -> int:
                for f in vars(state).values() if isinstance(f, ti.Field))
 
 
+#: Taichi indexes a field with 32-bit integers: no field may hold more elements.
+MAX_FIELD_ELEMENTS = 2**31 - 1
+
+
+def estimate_nbytes(L: int, R: int = 1, site_parallel: bool = False,
+                    blocks: int | None = None) -> int:
+    """Bytes of Taichi memory `State(L, R, site_parallel, blocks)` takes, as
+    `nbytes` counts them, without allocating anything (tests/test_device_memory.py
+    checks it against built States: keep it in step with `State.__init__`)."""
+    L, R = int(L), int(R)
+    sites = R * L * L
+    total = 42 * sites  # the (R, L, L) fields of every schedule (i32/f32 x 10, i8 x 2)
+    if site_parallel:
+        total += 9 * sites  # the GPU schedule's stages: ua, ub (f32), stage_fly (i8)
+    else:
+        nb = blocks or row_blocks(L)
+        padded = L + 2
+        total += 4 * R * nb * (8 * padded  # ring_u
+                               + 3 * 4 * padded  # ring_s1, ring_s2, ring_s3
+                               + 4 * L  # ring_fly
+                               + 1 + 2 * 3 + 3  # block_flying, blk_fly, blk_clean/work/skip
+                               + 2 * 4 * padded  # av_q, av_n
+                               + 2 * L + padded + 2)  # av_fx, av_fy, av_steep
+        total += 4  # skip_rest
+    total += R * L * (5 * 4 + 2 * 8)  # the row counters: 5 of i32, row_mass and row_n2 f64
+    total += R * 14 * 4  # the per-replica fields, 4 bytes each
+    total += 4 * 4  # the batch totals and model options: flying_total ... launch_still
+    return total
+
+
+def largest_field(L: int, R: int = 1, site_parallel: bool = False,
+                  blocks: int | None = None) -> int:
+    """Elements of the largest field of `State(L, R, site_parallel, blocks)`:
+    the (R, L, L) ones, but for a small L a CPU ring buffer (R, blocks, 8, L + 2)."""
+    L, R = int(L), int(R)
+    if site_parallel:
+        return R * L * L
+    return R * max(L * L, (blocks or row_blocks(L)) * 8 * (L + 2))
+
+
+def check_fits(L: int, R: int, site_parallel: bool, arch, environ=None) -> None:
+    """Refuse, with a `DeviceMemoryError` saying what to change, a State of R
+    replicas of an L x L lattice that cannot be allocated on `arch` (a
+    `backend.Architecture`):
+
+    * on any arch, more elements in one field (`largest_field`: R L^2 but for
+      a small L) than Taichi's 32-bit indices reach (MAX_FIELD_ELEMENTS);
+    * on a GPU arch, fields (`estimate_nbytes`) beyond the usable device memory
+      (`backend.usable_device_memory`: `backend.GPU_MEMORY_FRACTION` of the
+      device's memory, or TIHEAP_GPU_MEMORY_GB, in GiB, where set; no cap
+      where neither is known). The CPU backend has no cap.
+
+    A pure function: `environ` defaults to os.environ."""
+    from . import backend
+    from .errors import DeviceMemoryError
+
+    what = f"L = {L} x {R} replica{'s' if R != 1 else ''}"
+    per_replica = largest_field(L, 1, site_parallel)
+    if R * per_replica > MAX_FIELD_ELEMENTS:
+        most = MAX_FIELD_ELEMENTS // per_replica
+        raise DeviceMemoryError(
+            f"{what} puts {R * per_replica:,} elements in one Taichi field, more than its "
+            f"32-bit indices reach ({MAX_FIELD_ELEMENTS:,}): use at most {most:,} replica"
+            f"{'s' if most != 1 else ''} per batch at this L, or a smaller L")
+    usable, source = backend.usable_device_memory(arch, environ)
+    if usable is None:
+        return
+    need = estimate_nbytes(L, R, site_parallel)
+    if need <= usable:
+        return
+    device = f"{arch.name}: {arch.device}" if arch.device else arch.name
+    raise DeviceMemoryError(
+        f"{what} needs {backend.format_bytes(need)} of device memory; {device} has "
+        f"{backend.format_bytes(usable)} usable ({source}): use a smaller L, fewer "
+        f"replicas per batch, or --arch cpu")
+
+
 def _build(L: int, R: int, site_parallel: bool, blocks: int | None) -> State:
     """A new State whose fields are in SNode trees of its own (`state._trees`),
     so that `_evict` can free them. Where Taichi's internals are not as this
