@@ -55,6 +55,7 @@ def main() -> int:
     backend.init("cpu", args.threads)
     from tiheap.batch import Batch
     from tiheap.kernels import flight, observe
+    from tiheap.kernels.args import KernelArgs
     from tiheap.params import Params
     from tiheap.simulation import kernel_schedule
 
@@ -67,7 +68,7 @@ def main() -> int:
         flight.launch(s, 1, p.xi, p.n0sq, p.n1sq)
         step = 0
         while s.flying_total[None] > 0:
-            flight.steps_replicas(s, 4, step, p.dt, p.nu, p.xi, p.n0sq, p.n1sq)
+            flight.steps_replicas(s, 4, step, *KernelArgs.of(p).step)
             step += 8
         flight.land_hops(s)
     nq0 = s.nq.to_numpy()
@@ -81,7 +82,7 @@ def main() -> int:
             mod.launch(s, 1, p.xi, p.n0sq, p.n1sq)
             steps = mod.steps_rows if s.schedule == "rows" else mod.steps_replicas
             for n in range(args.launches):
-                steps(s, 4, 8 * n, p.dt, p.nu, p.xi, p.n0sq, p.n1sq)
+                steps(s, 4, 8 * n, *KernelArgs.of(p).step)
             s.flying_total[None]  # wait for the device
         else:
             mod.reset(s)

@@ -35,6 +35,7 @@ def main() -> int:
     ti.init(arch=ti.cpu, cpu_max_num_threads=1, fast_math=False, offline_cache=False,
             print_kernel_llvm_ir_optimized=True, log_level=ti.WARN)
     from tiheap.kernels import avalanche, flight, observe
+    from tiheap.kernels.args import KernelArgs
     from tiheap.params import Params
     from tiheap.state import State
 
@@ -43,8 +44,8 @@ def main() -> int:
     s.set_replicas([0], [10.0], [1.0], [0.1])
     observe.init_layer(s)
     flight.launch(s, 1, p.xi, p.n0sq, p.n1sq)
-    flight.steps_replicas(s, 1, 0, p.dt, p.nu, p.xi, p.n0sq, p.n1sq)
-    flight.steps_rows(s, 1, 2, p.dt, p.nu, p.xi, p.n0sq, p.n1sq)
+    flight.steps_replicas(s, 1, 0, *KernelArgs.of(p).step)
+    flight.steps_rows(s, 1, 2, *KernelArgs.of(p).step)
     flight.land_hops(s)
     s.set_nq(np.random.default_rng(0).integers(0, 6 << 16, (args.L, args.L)))
     aval = (p.slope_c, p.slope_stop**2, p.beta, p.eta * p.avalanche_dt)

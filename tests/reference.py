@@ -93,6 +93,7 @@ class Args:
     n1sq: np.float32
     nu: np.float32
     dt: np.float32
+    dt3: np.float32  # dt / 3, the float32 division (docs/model.md, Flight)
     sc: np.float32
     stop2: np.float32
     beta: np.float32
@@ -110,7 +111,7 @@ def kernel_args(p) -> Args:
     return Args(
         L=int(p.L), seed=int(p.seed),
         nbar=F(p.nbar), delta=F(p.delta), gamma=F(p.gamma), xi=F(p.xi),
-        n0sq=F(p.n0sq), n1sq=F(p.n1sq), nu=F(p.nu), dt=F(p.dt),
+        n0sq=F(p.n0sq), n1sq=F(p.n1sq), nu=F(p.nu), dt=F(p.dt), dt3=F(p.dt) / F(3.0),
         sc=F(tan_c),
         stop2=F((tan_c * (1.0 + float(p.cutoff))) ** 2),  # (sc (1 + cutoff))^2
         beta=F(1.0 / tan_c ** 2),  # beta = 1 / tan^2(theta_c)
@@ -119,6 +120,13 @@ def kernel_args(p) -> Args:
         max_steps=math.ceil(float(p.max_flight_time) / float(p.dt)),
         hop_nearest=p.hop_rounding == "nearest", launch_hops=bool(p.launch_hops),
     )
+
+
+def step_args(p) -> tuple:
+    """The scalars of the flight step kernels, in their order: (dt, dt / 3, nu, xi,
+    n0sq, n1sq), each float32; dt / 3 is the float32 division (docs/model.md)."""
+    a = _args(p)
+    return (a.dt, a.dt3, a.nu, a.xi, a.n0sq, a.n1sq)
 
 
 def _args(p):
@@ -333,7 +341,7 @@ class Layer:
         # RK4 in its nested form (exact for this affine system with the step's
         # flying set fixed): v1 = u + dt/4 f(u), v2 = u + dt/3 f(v1),
         # v3 = u + dt/2 f(v2), u1 = u + dt f(v3), h1 = h + dt v3.
-        q1, q2, q3 = dt * F(0.25), dt / F(3.0), dt * F(0.5)
+        q1, q2, q3 = dt * F(0.25), a.dt3, dt * F(0.5)
         one = F(1.0)
         u, h = self.u, self.h
         # 1. Lift-off of resting sites that the coupling pulls up.

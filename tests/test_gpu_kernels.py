@@ -11,11 +11,6 @@ from gpu_support import last_json, run_py
 
 pytestmark = pytest.mark.gpu
 
-#: What tests/gpu_probe.py saves, and which kernels give the CPU's bits on the
-#: device when fed the CPU's input (docs/model.md, "Across archs").
-IDENTICAL = ("init.", "rows.", "launch.", "flown.", "swept.", "relaxed.")
-
-
 def test_batches_give_the_bits_of_runs_alone(vulkan):
     """Batches of 7, 8 and 16: every replica's records and final density are
     those of its run alone (replicas 3 and up of a batch of 8 or more did not fly
@@ -25,24 +20,18 @@ def test_batches_give_the_bits_of_runs_alone(vulkan):
 
 
 def test_kernels_against_the_cpu_on_the_same_input(vulkan, tmp_path):
-    """Each kernel fed the CPU's input state: the initial layer, the row sums, the
-    launch with its hops, the avalanche and whole flights give the same bits; a
-    single RK4 step differs in the last bits of u and h at a few sites."""
+    """Each kernel fed the CPU's input state gives the CPU's bits: the initial
+    layer, the row sums, the launch with its hops, RK4 steps with their landings
+    and bounces, whole flights, one avalanche sweep pair and the relaxation
+    (docs/model.md, "Across archs"). A failure lists every array that differs."""
     cpu, vk = tmp_path / "cpu.npz", tmp_path / "vk.npz"
     run_py(["tests/gpu_probe.py", "cpu", cpu])
     run_py(["tests/gpu_probe.py", "vulkan", vk, cpu])
     a, b = np.load(cpu), np.load(vk)
     assert set(a.files) == set(b.files)
-    report = {}
-    for k in sorted(a.files):
-        if k.startswith(IDENTICAL) or k.endswith((".nq", ".flying", ".inc0", ".inc1",
-                                                   ".nbounce")):
-            np.testing.assert_array_equal(b[k], a[k], err_msg=k)
-        else:  # u, h after an RK4 step: float32, a few ulp at most
-            ulp = np.spacing(np.maximum(np.abs(a[k]), np.float32(1e-3)))
-            assert np.all(np.abs(b[k] - a[k]) <= 8 * ulp), k
-            report[k] = int(np.count_nonzero(b[k] != a[k]))
-    print(json.dumps(report))
+    differ = {k: int(np.count_nonzero(a[k] != b[k])) for k in sorted(a.files)
+              if not np.array_equal(a[k], b[k])}
+    assert differ == {}, f"arrays that differ (sites): {differ}"
 
 
 def test_paired_ln_v_agrees_with_the_cpu(vulkan, tmp_path):

@@ -272,7 +272,7 @@ def test_flight_trajectory_bitwise(kw, schedule, pooled_state):
     step = ended = 0
     while s.flying_count[0] > 0:
         assert step < 20000
-        kernel(s, npairs, step, p.dt, p.nu, p.xi, p.n0sq, p.n1sq)
+        kernel(s, npairs, step, *ref.step_args(p))
         for _ in range(2 * npairs):
             if layer.flying.any():
                 layer.step(step, k)

@@ -110,6 +110,8 @@ def test_kernel_args_are_the_float32_the_kernels_see():
     a = KernelArgs.of(p)
     assert a.stop2 == np.float32(p.slope_stop**2) and a.edt == np.float32(p.eta * p.avalanche_dt)
     assert a.avalanche == (a.sc, a.stop2, a.beta, a.edt)
-    assert a.step == (a.dt, a.nu, a.xi, a.n0sq, a.n1sq) and a.launch == (a.xi, a.n0sq, a.n1sq)
+    assert a.step == (a.dt, a.dt3, a.nu, a.xi, a.n0sq, a.n1sq)
+    assert a.launch == (a.xi, a.n0sq, a.n1sq)
+    assert a.dt3 == np.float32(a.dt) / np.float32(3.0)
     assert all(type(v) is np.float32 for v in a.avalanche + a.step)
     assert a.max_steps == math.ceil(p.max_flight_time / p.dt) and a.max_sweeps == p.max_sweeps

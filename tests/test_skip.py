@@ -53,7 +53,7 @@ def test_flight_steps_same_bits_with_and_without_skipping(schedule, blocks):
             while off.flying_total[None] > 0 or on.flying_total[None] > 0:
                 assert step < 20000
                 for s in (on, off):
-                    kernel(s, 2, step, p.dt, p.nu, p.xi, p.n0sq, p.n1sq)
+                    kernel(s, 2, step, *ref.step_args(p))
                 step += 4
                 a, b = _fields(on), _fields(off)
                 for name in a:

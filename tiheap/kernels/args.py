@@ -32,6 +32,7 @@ class KernelArgs:
     n1sq: np.float32
     nu: np.float32
     dt: np.float32
+    dt3: np.float32  # dt / 3 (float32 division): RK4's nested coefficient, formed on the host
     sc: np.float32  # tan(theta_c)
     stop2: np.float32  # (tan(theta_c) (1 + cutoff))^2
     beta: np.float32
@@ -50,6 +51,7 @@ class KernelArgs:
         return cls(
             L=p.L, seed=p.seed, nbar=F(p.nbar), delta=F(p.delta), gamma=F(p.gamma),
             xi=F(p.xi), n0sq=F(p.n0sq), n1sq=F(p.n1sq), nu=F(p.nu), dt=F(p.dt),
+            dt3=F(p.dt) / F(3.0),
             sc=F(p.slope_c), stop2=F(p.slope_stop**2), beta=F(p.beta),
             edt=F(p.eta * p.avalanche_dt), max_sweeps=p.max_sweeps,
             max_steps=math.ceil(p.max_flight_time / p.dt),
@@ -63,8 +65,8 @@ class KernelArgs:
 
     @property
     def step(self) -> tuple[np.float32, ...]:
-        """(dt, nu, xi, n0sq, n1sq): the scalars of the flight step kernels, in their order."""
-        return (self.dt, self.nu, self.xi, self.n0sq, self.n1sq)
+        """(dt, dt3, nu, xi, n0sq, n1sq): the scalars of the flight step kernels, in their order."""
+        return (self.dt, self.dt3, self.nu, self.xi, self.n0sq, self.n1sq)
 
     @property
     def avalanche(self) -> tuple[np.float32, ...]:

@@ -73,9 +73,13 @@ def lap5(c: ti.f32, ip: ti.f32, im: ti.f32, jp: ti.f32, jm: ti.f32) -> ti.f32:
 
 
 @ti.func
-def _nested(dt: ti.f32) -> ti.math.vec3:
-    """The stage coefficients dt/4, dt/3, dt/2 of RK4's nested form (docs/model.md)."""
-    return ti.math.vec3(dt * 0.25, dt / 3.0, dt * 0.5)
+def _nested(dt: ti.f32, dt3: ti.f32) -> ti.math.vec3:
+    """The stage coefficients dt/4, dt/3, dt/2 of RK4's nested form (docs/model.md).
+    dt/3 comes from the host (`KernelArgs.dt3`, a correctly rounded float32
+    division): a Vulkan device compiled dt / 3.0 as dt * (1/3), one ulp off at
+    dt = 0.04, which was the one difference of the flight's arithmetic from the
+    CPU's. The other two are exact scalings on any device."""
+    return ti.math.vec3(dt * 0.25, dt3, dt * 0.5)
 
 
 @ti.func
@@ -339,15 +343,15 @@ def _bounce_row(s: ti.template(), hi: ti.template(), uo: ti.template(), ho: ti.t
 
 @ti.func
 def _advance_rows(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32, i0: ti.i32,
-                  i1: ti.i32, step: ti.i32, dt: ti.f32, nu: ti.f32, xi: ti.f32,
-                  n0sq: ti.f32, n1sq: ti.f32) -> ti.math.ivec3:
+                  i1: ti.i32, step: ti.i32, dt: ti.f32, dt3: ti.f32, nu: ti.f32,
+                  xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32) -> ti.math.ivec3:
     """RK4 step `step` of rows i0..i1-1 of replica r, with the ring buffers of block b.
     Returns how many of those sites fly at its end: in all, in row i0, in row i1 - 1."""
     ui, hi, fi = ti.static(buffers(s, parity))
     uo, ho, fo = ti.static(buffers(s, 1 - parity))
     target = ti.static(scatter_buffer(s, parity))
     fold = ti.static(scatter_buffer(s, 1 - parity))
-    q1, q2, q3 = _nested(dt)
+    q1, q2, q3 = _nested(dt, dt3)
     for t in range(i0 - 4, i0 - 2):
         _load_u(s, ui, r, b, t)
     flying = 0
@@ -402,7 +406,8 @@ def _rest_rows(s: ti.template(), parity: ti.template(), r: ti.i32, i0: ti.i32, i
 
 @ti.func
 def _block(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32, step: ti.i32,
-           dt: ti.f32, nu: ti.f32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32) -> ti.i32:
+           dt: ti.f32, dt3: ti.f32, nu: ti.f32, xi: ti.f32, n0sq: ti.f32,
+           n1sq: ti.f32) -> ti.i32:
     """RK4 step `step` of row block b of replica r (rows b L / nb .. (b + 1) L / nb - 1);
     returns how many of its sites fly at its end.
 
@@ -423,7 +428,7 @@ def _block(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32, step: 
     wake = F[r, parity, b, 0] + F[r, parity, bm, 2] + F[r, parity, bp, 1]
     out = ti.math.ivec3(0, 0, 0)
     if wake > 0 or s.skip_rest[None] == 0:
-        out = _advance_rows(s, parity, r, b, i0, i1, step, dt, nu, xi, n0sq, n1sq)
+        out = _advance_rows(s, parity, r, b, i0, i1, step, dt, dt3, nu, xi, n0sq, n1sq)
         s.blk_clean[r, b] = 0
         s.blk_work[r, b] = s.blk_work[r, b] + 1
     else:
@@ -436,8 +441,8 @@ def _block(s: ti.template(), parity: ti.template(), r: ti.i32, b: ti.i32, step: 
 
 
 @ti.kernel
-def steps_rows(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f32, nu: ti.f32,
-               xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+def steps_rows(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f32, dt3: ti.f32,
+               nu: ti.f32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
     """2 npairs RK4 steps from step index `step0` (even), one parallel pass per step
     over the (replica, row block) pairs: Taichi's pool hands the blocks of a
     step to its threads and joins them before the next pass (about 15 us a pass
@@ -456,14 +461,14 @@ def steps_rows(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f3
                 b = rb % nb
                 n = 0
                 if s.busy[r] != 0:
-                    n = _block(s, k % 2, r, b, step0 + k, dt, nu, xi, n0sq, n1sq)
+                    n = _block(s, k % 2, r, b, step0 + k, dt, dt3, nu, xi, n0sq, n1sq)
                 s.block_flying[r, b] = n
     _tally_flying(s, s.block_flying)
 
 
 @ti.kernel
-def steps_replicas(s: ti.template(), npairs: ti.i32, step0: ti.i32, dt: ti.f32, nu: ti.f32,
-                   xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+def steps_replicas(s: ti.template(), npairs: ti.i32, step0: ti.i32, dt: ti.f32, dt3: ti.f32,
+                   nu: ti.f32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
     """Up to 2 npairs RK4 steps from step index `step0`: each replica is one task
     that steps its lattice, row block after row block, until nothing flies (no
     hand-off between steps)."""
@@ -477,10 +482,10 @@ def steps_replicas(s: ti.template(), npairs: ti.i32, step0: ti.i32, dt: ti.f32, 
             while p < npairs and flying > 0:
                 k = step0 + 2 * p
                 for b in range(nb):
-                    _block(s, 0, r, b, k, dt, nu, xi, n0sq, n1sq)
+                    _block(s, 0, r, b, k, dt, dt3, nu, xi, n0sq, n1sq)
                 flying = 0
                 for b in range(nb):
-                    flying += _block(s, 1, r, b, k + 1, dt, nu, xi, n0sq, n1sq)
+                    flying += _block(s, 1, r, b, k + 1, dt, dt3, nu, xi, n0sq, n1sq)
                 p += 1
             s.flying_count[r] = flying
             s.busy[r] = 1 if flying > 0 else 0
@@ -512,11 +517,11 @@ def _site_stage_mid(s: ti.template(), ui: ti.template(), src: ti.template(), dst
 
 
 @ti.kernel
-def steps_sites(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f32, nu: ti.f32,
-                xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
+def steps_sites(s: ti.template(), npairs: ti.template(), step0: ti.i32, dt: ti.f32, dt3: ti.f32,
+                nu: ti.f32, xi: ti.f32, n0sq: ti.f32, n1sq: ti.f32):
     """2 npairs RK4 steps from step index `step0`, one thread per site and four
     passes per step (stage 4 also folds the previous hops and bounces)."""
-    q1, q2, q3 = _nested(dt)
+    q1, q2, q3 = _nested(dt, dt3)
     for k in ti.static(range(2 * npairs)):
         ui, hi, fi = ti.static(buffers(s, k % 2))
         uo, ho, fo = ti.static(buffers(s, 1 - k % 2))
