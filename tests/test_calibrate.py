@@ -149,3 +149,45 @@ def test_recovers_a_known_reading_from_real_runs_at_small_L():
     c = calibrate(tg, {"points": pts, "K": K})
     assert _dchi2_at(c, 1.0, 6.0) <= DCHI2["2sigma"]
     assert c.regions["2sigma"]["cells"] < 0.95 * c.regions["2sigma"]["of"]
+
+
+def test_censored_gamma_c_is_never_interpolated_as_a_number():
+    """gamma_c = 10 for nbar <= 0.75, none found up to 20 for nbar >= 1: between them
+    no reading has a gamma_c of 15. Interpolating 'none' as the number 20 (as calibrate
+    did before) put a gamma_c of 15 half-way and fitted a target of 15 +- 0.5 there
+    with chi^2 ~ 0; censored, the best chi^2 is that of 10 or of 'above 20', 5 / 0.5
+    squared = 100."""
+    from tiheap.experiments.calibrate import _field, _mesh, map_points, point_state
+
+    m = synthetic_map()
+    for p in m["points"]:
+        p["answers"]["gamma_c"] = ({"value": 10.0, "err": 0.01} if p["nbar"] <= 0.75
+                                   else {"value": None, "err": None})
+    c = calibrate([Target("gamma_c", 15.0, 0.5)], m)
+    assert c.best["chi2"] == pytest.approx(100.0, rel=0.01)
+    pts = map_points(m)
+    f = _field(_mesh(np.array([p["nbar"] for p in pts]), np.log([p["xi"] for p in pts])),
+               [point_state(p, Target("gamma_c", 0.0, 1.0), None) for p in pts])
+    v = f.value[np.isfinite(f.value)]
+    assert np.allclose(v, 10.0)  # numbers only among the corners that have one
+    assert f.censored.any() and np.allclose(f.bound[f.censored], 20.0)
+    assert not (f.censored & np.isfinite(f.value)).any()
+    # the boundary sits half way: censored once the censored corners weigh >= 1/2
+    j = np.argmin(np.abs(c.nbar - 0.9))
+    assert f.censored[:, j].all()
+    assert np.isfinite(f.value[:, np.argmin(np.abs(c.nbar - 0.85))]).all()
+
+
+def test_a_point_off_the_rectangle_is_used():
+    """Points outside the map's rectangle (a line of extra nbar, a verified reading)
+    enter the interpolation; before, calibrate left them out."""
+    m = synthetic_map()
+    a = truth_answers(0.875, 5.0) | {"z_slope": 0.9}  # the model is not smooth there
+    extra = {"xi": 5.0, "nbar": 0.875, "gammas": [{"gamma": 20.0}],
+             "answers": {n: {"value": v, "err": None if v is None else 0.01}
+                         for n, v in a.items()}}
+    tg = [Target("z_slope", 0.9, 0.02)]
+    c = calibrate(tg, m | {"points": m["points"] + [extra]})
+    assert c.best["nbar"] == pytest.approx(0.875, abs=0.02)
+    assert c.best["xi"] == pytest.approx(5.0, rel=0.03) and c.best["chi2"] < 0.5
+    assert (0.875, 5.0, False) in c.points

@@ -56,6 +56,31 @@ def store(tmp_path_factory) -> Path:
     return path
 
 
+def test_a_store_without_reading_axes_is_read_at_its_base_reading(tmp_path: Path) -> None:
+    """xi and nbar in [base], not axes: the map reads the store's own values (it read
+    the defaults before: open_sweep keeps the base parameters in attrs)."""
+    from tiheap.experiments.readings_map import load_points, store_settings
+
+    spec = parse_spec({"base": {"L": 8, "shakes": K, "xi": 4.0, "nbar": 0.8},
+                       "axes": {"gamma": [6.0, 8.0], "seeds": 2}})
+    path = tmp_path / "one.zarr"
+    runs = spec.runs()
+    st.init_store(path, spec.to_dict(), spec.axes, spec.base_params,
+                  {r.run_id: r.coords for r in runs})
+    for r in runs:
+        V = synthetic_V(4.0, 0.8, r.coords["gamma"], r.coords["seed"])
+        data = st.RunData(series={"k": np.arange(K + 1), "V": V, "l": np.cbrt(V),
+                                  "mass": np.full(K + 1, 64.0)},
+                          snapshots=np.zeros((0, 8, 8), np.float32),
+                          snapshot_k=np.zeros(0, np.int64),
+                          attrs={"params": r.params.to_dict(), "coords": r.coords,
+                                 "wall_s": 0.1})
+        assert st.write_run(path, r.run_id, data) == "written"
+    _, pts = load_points([path], K)
+    assert list(pts) == [(4.0, 0.8)] and sorted(pts[(4.0, 0.8)]) == [6.0, 8.0]
+    assert store_settings([path]) == {"L": [8], "seeds": [0, 1], "shakes": [K]}
+
+
 def tiheap(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "tiheap", *args], capture_output=True,
                           text=True, timeout=300)
@@ -67,6 +92,7 @@ def test_map_then_calibrate(store: Path, tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     m = json.loads((out / "map.json").read_text())
     assert len(m["points"]) == len(XI) * len(NBAR)
+    assert m["L"] == 8 and m["seeds"] == list(range(SEEDS))  # what --verify runs
     assert (out / "map.md").read_text().count("\n") == 2 + len(m["points"])
     for p in m["points"]:
         slope = p["answers"]["z_slope"]["value"]

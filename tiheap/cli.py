@@ -226,13 +226,39 @@ def build_parser() -> argparse.ArgumentParser:
                          "depin_slope, [k0] at a gamma, [gamma0] at an nbar), find the best "
                          "nbar and xi on the map, the 1 and 2 sigma regions, and the other "
                          "answers there; writes calibration.json and misfit.png (and "
-                         "refine.toml when the map does not cover the region).")
+                         "refine.toml when the map does not cover the region). --verify "
+                         "runs the model at the best reading and says whether the given "
+                         "answers agree with it there; --rounds N calibrates again with "
+                         "each verified reading added to the map until they do.")
     cal.add_argument("targets", type=Path, help="TARGETS.toml")
     cal.add_argument("--map", type=Path, default=None, metavar="MAP.json",
                      help="the map (default: [map] path in TARGETS.toml, else the one "
                      "shipped in docs/results/map/)")
     cal.add_argument("--out", type=Path, default=None,
                      help="output directory (default: TARGETS without its suffix)")
+    cal.add_argument("--verify", action="store_true",
+                     help="run the model at the best reading (the map's L, seeds, K and "
+                     "gammas) and judge every given answer there: pulls, chi2, p and a "
+                     "verdict, in calibration.json under verification")
+    cal.add_argument("--rounds", type=_number(int), default=None, metavar="N",
+                     help="with --verify (implied): while the verdict is inconsistent, add "
+                     "the verified reading to the map and calibrate again; at most N "
+                     "readings run")
+    cal.add_argument("--verify-L", type=_number(int), default=None, metavar="L",
+                     help="lattice side of the verification runs (default: the map's)")
+    cal.add_argument("--verify-seeds", type=_number(int), default=None, metavar="N",
+                     help="seeds 0..N-1 (default: the map's seeds)")
+    cal.add_argument("--verify-shakes", type=_number(int), default=None, metavar="K",
+                     help="shakes of the runs, and the cut of every fit (default: the "
+                     "map's K)")
+    cal.add_argument("--verify-gammas", type=_number(float), nargs="+", default=None,
+                     metavar="G", help="gammas to run (default: those every map point has)")
+    cal.add_argument("--workers", type=_number(int), default=None,
+                     help="local Dask workers of the verification sweep (default: one per "
+                     "core)")
+    cal.add_argument("--boot", type=_number(int), default=100, metavar="N",
+                     help="bootstrap resamples over seeds of the verified answers "
+                     "(default: 100, as the map)")
 
     mv = sub.add_parser("movie", help="movies of a sweep's (or a run's) density snapshots",
                         description="One movie per run under STORE/movies/, or with --montage "
@@ -375,9 +401,14 @@ def main(argv: list[str] | None = None) -> int:
                 print(path)
             return 0
         if args.command == "calibrate":
-            from .experiments.calibrate import calibrate_command
+            from .experiments.calibrate_verify import calibrate_command
 
-            return calibrate_command(args.targets, out=args.out, map_path=args.map)
+            return calibrate_command(args.targets, out=args.out, map_path=args.map,
+                                     verify=args.verify, rounds=args.rounds,
+                                     verify_L=args.verify_L, verify_seeds=args.verify_seeds,
+                                     verify_shakes=args.verify_shakes,
+                                     verify_gammas=args.verify_gammas, workers=args.workers,
+                                     n_boot=args.boot, progress=sys.stderr.isatty())
         if args.command == "reproduce":
             from .experiments.reproduce import reproduce
 

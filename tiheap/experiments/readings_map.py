@@ -21,7 +21,9 @@ seed) and the depinning scans of `depinning_map`, and gives at every
 Every fit is cut at `MAP_K` shakes, so stores run longer (the default
 reading's, K = 80) enter the map like the others. The map is pure NumPy on
 saved series (no Taichi): `build_map` reads stores, `write_map` writes
-map.json, map.md and the heat maps.
+map.json, map.md and the heat maps. map.json records the runs' L and seeds,
+which `calibrate --verify` runs again at a reading (`make_point` turns those
+runs into a point the way `build_map` does).
 """
 
 from __future__ import annotations
@@ -96,9 +98,7 @@ def load_points(stores: Sequence[str | Path], K: int = MAP_K):
             ds = open_sweep(s)
         for name in ("xi", "nbar"):
             if name not in ds.dims:
-                base = json.loads(ds.attrs["base_params"]) if isinstance(
-                    ds.attrs.get("base_params"), str) else ds.attrs.get("base_params", {})
-                ds = ds.expand_dims({name: [float(base.get(name, _default(name)))]})
+                ds = ds.expand_dims({name: [float(_base(ds).get(name, _default(name)))]})
         if int(ds["k"].values.max()) < K:
             raise ValueError(f"{s}: runs of {int(ds['k'].values.max())} shakes, the map "
                              f"needs {K}")
@@ -109,6 +109,35 @@ def load_points(stores: Sequence[str | Path], K: int = MAP_K):
     if k_ref is None:
         raise ValueError("no stores given")
     return k_ref, points
+
+
+def _base(ds: Any) -> dict[str, Any]:
+    """The base parameters of an opened store: `open_sweep` puts them in its attrs
+    (older readers kept them, JSON-encoded, under attrs["base_params"])."""
+    b = ds.attrs.get("base_params")
+    if isinstance(b, str):
+        return json.loads(b)
+    return b if isinstance(b, dict) else dict(ds.attrs)
+
+
+def store_settings(stores: Sequence[str | Path]) -> dict[str, Any]:
+    """What the map's runs were: the lattice sides L, the seeds and the shakes of the
+    stores (sorted, each value once), so `calibrate --verify` can run the model as
+    the map did."""
+    from ..sweep.dataset import open_sweep
+
+    Ls, seeds, shakes = set(), set(), set()
+    for s in stores:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ds = open_sweep(s)
+        base = _base(ds)
+        for name, acc in (("L", Ls), ("seed", seeds), ("shakes", shakes)):
+            if name in ds.dims:
+                acc.update(int(v) for v in ds[name].values)
+            elif name in base:
+                acc.add(int(base[name]))
+    return {"L": sorted(Ls), "seeds": sorted(seeds), "shakes": sorted(shakes)}
 
 
 def _default(name: str) -> float:
@@ -185,7 +214,23 @@ def point_answers(k: np.ndarray, by_gamma: dict[float, np.ndarray], *,
                 "verdict": c.verdict}
         except ValueError as e:
             res["gamma_c"] = {"error": str(e)}
+    else:  # not measured: not "none found" (calibrate reads that as censored)
+        res["gamma_c"] = {"error": f"{len(gammas)} gamma(s); the change point needs 4"}
     return res
+
+
+def make_point(k: np.ndarray, by_gamma: dict[float, np.ndarray], xi: float, nbar: float, *,
+               n_boot: int = 100, seed: int = 0, depin: dict[str, Any] | None = None
+               ) -> dict[str, Any]:
+    """One map point: `point_answers` of its runs, its reading, the depinning slopes
+    given (``{"depin_slope": ..., "depin_slope_heaps": ...}``) and `answers` (the
+    (value, err) of every ANSWERS name, None where undefined)."""
+    a = point_answers(k, by_gamma, n_boot=n_boot, seed=seed)
+    a |= dict(depin or {})
+    a |= {"xi": float(xi), "nbar": float(nbar), "grain_diameter_mm": grain_diameter(xi)}
+    a["answers"] = {n: dict(zip(("value", "err"), _value(a, n), strict=True))
+                    for n in ANSWERS}
+    return a
 
 
 def _value(a: Any, name: str) -> tuple[float | None, float | None]:
@@ -235,21 +280,27 @@ def build_map(stores: Sequence[str | Path], depinning: str | Path | None = None,
     dep = depinning_slopes(depinning)
     points = []
     for (xi, nb) in sorted(pts):
-        a = point_answers(k, pts[(xi, nb)], n_boot=n_boot, seed=seed)
+        extra = {}
         for crit, Kd in depin_K.items():
             s = dep.get((xi, crit, Kd))
             if s:
-                m = s["measured"]
-                a["depin_slope" if crit == "mobile" else "depin_slope_heaps"] = {
-                    "slope": m["slope"], "slope_se": m.get("slope_se"),
-                    "mean_field": s["mean_field"]["slope"], "nbar_range": s["nbar_range"],
-                    "K": Kd}
-        a |= {"xi": xi, "nbar": nb, "grain_diameter_mm": grain_diameter(xi)}
-        a["answers"] = {n: dict(zip(("value", "err"), _value(a, n), strict=True))
-                        for n in ANSWERS}
-        points.append(a)
+                extra["depin_slope" if crit == "mobile" else "depin_slope_heaps"] = \
+                    depin_slope_entry(s, Kd)
+        points.append(make_point(k, pts[(xi, nb)], xi, nb, n_boot=n_boot, seed=seed,
+                                 depin=extra))
+    runs = store_settings(stores)
     return {"K": K, "z_gammas": list(Z_GAMMAS), "k0_gamma": K0_GAMMA,
-            "answers": list(ANSWERS), "points": points}
+            "answers": list(ANSWERS), "points": points,
+            # The runs behind the map (what `calibrate --verify` runs by default).
+            "L": runs["L"][0] if len(runs["L"]) == 1 else runs["L"], "seeds": runs["seeds"],
+            "depin_K": dict(depin_K)}
+
+
+def depin_slope_entry(s: dict[str, Any], K: int) -> dict[str, Any]:
+    """A point's depinning slope from one `depinning_map.slopes` entry."""
+    m = s["measured"]
+    return {"slope": m["slope"], "slope_se": m.get("slope_se"),
+            "mean_field": s["mean_field"]["slope"], "nbar_range": s["nbar_range"], "K": K}
 
 
 def grid(m: dict[str, Any], name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -293,6 +344,8 @@ def table(m: dict[str, Any]) -> str:
         g20 = [r for r in p["gammas"] if r["gamma"] == max(r2["gamma"] for r2 in p["gammas"])]
         trapped = f"{1 - g20[0]['frac_grew']:.2f}" if g20 else "-"
         gcs = _fmt(a["gamma_c"]["value"], a["gamma_c"]["err"])
+        if a["gamma_c"]["value"] is None and "error" in gc:
+            gcs = "not measured"
         if a["gamma_c"]["value"] is None and "model" in gc:
             gcs = f"none ({gc['model']})"
             if all(f >= 1.0 for f in gc["frac_flat"]):

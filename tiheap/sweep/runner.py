@@ -159,7 +159,11 @@ def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None
         skipped = set(result.skipped)
         todo = [r for r in runs if r.run_id not in skipped]
         if todo:
+            # distributed before dask.config.set: importing it adds its defaults to the
+            # config, and a set() that made the "distributed" key deletes all of it on
+            # exit, so a second sweep in one process found no distributed.comm.*.
             import dask
+            import distributed  # noqa: F401
 
             lock.check()
             with dask.config.set(DASK_CONFIG):
