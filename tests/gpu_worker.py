@@ -5,7 +5,8 @@
         {"R": [replicas whose records or final density differ from alone]}
     python tests/gpu_worker.py ensemble ARCH L SHAKES SEEDS OUT.npz
         ln V(k) (k = 0..SHAKES) of seeds 0..SEEDS-1 at gamma = 10 as one batch,
-        and each replica's final quanta and largest mass drift
+        each replica's flight steps, sweeps and hops per shake, its final quanta
+        and its largest mass drift
 """
 
 import json
@@ -55,7 +56,9 @@ def ensemble(arch: str, L: int, shakes: int, seeds: int, out: str) -> None:
         b.run(shakes)
         lnV = np.log([[r.V for r in recs] for recs in b.records])
         drift = np.array([max(abs(r.mass_drift) for r in recs) for recs in b.records])
-        np.savez(out, lnV=lnV, drift=drift, nq=b.state.nq.to_numpy())
+        counts = {c: np.array([[getattr(r, c) for r in recs] for recs in b.records])
+                  for c in ("flight_steps", "sweeps", "hops")}
+        np.savez(out, lnV=lnV, drift=drift, nq=b.state.nq.to_numpy(), **counts)
 
 
 if __name__ == "__main__":

@@ -35,16 +35,21 @@ def test_kernels_against_the_cpu_on_the_same_input(vulkan, tmp_path):
 
 
 def test_paired_ln_v_agrees_with_the_cpu(vulkan, tmp_path):
-    """The same 32 seeds on the CPU and the device (L = 32, 10 shakes): mass
-    exact on both, identical initial layers, and the paired difference of
-    ln V(k) within 3 standard errors at every k (0 where every seed agrees)."""
-    seeds, shakes = 32, 10
+    """The same 128 seeds as one batch on the CPU and the device (L = 16, 6
+    shakes): mass exact on both, every replica flies and relaxes at every shake
+    (a one-task tally ran wrongly there for large batches: replicas that never
+    flew or never relaxed), identical initial layers, and the paired
+    difference of ln V(k) within 3 standard errors at every k (0 where every
+    seed agrees)."""
+    seeds, shakes = 128, 6
     files = {}
     for arch in ("cpu", "vulkan"):
         files[arch] = tmp_path / f"{arch}.npz"
-        run_py(["tests/gpu_worker.py", "ensemble", arch, 32, shakes, seeds, files[arch]])
+        run_py(["tests/gpu_worker.py", "ensemble", arch, 16, shakes, seeds, files[arch]])
     c, g = np.load(files["cpu"]), np.load(files["vulkan"])
     assert c["drift"].max() == 0 and g["drift"].max() == 0
+    for col in ("flight_steps", "sweeps", "hops"):
+        assert np.all(g[col][:, 1:] > 0), col
     np.testing.assert_array_equal(g["lnV"][:, 0], c["lnV"][:, 0])
     d = g["lnV"] - c["lnV"]
     se = d.std(axis=0, ddof=1) / np.sqrt(seeds)

@@ -129,21 +129,20 @@ def _sweep(s: ti.template(), src: ti.template(), dst: ti.template(), sc: ti.f32,
 
 @ti.func
 def _tally(s: ti.template()):
-    """Count the sweep, mark replicas that just relaxed, and reset `active`.
-
-    One task: every top-level statement or loop of a kernel is a separate
-    pass with a fixed cost, and there are only R replicas to visit."""
-    for _ in range(1):
-        unrelaxed = 0
-        for r in range(s.seed.shape[0]):
-            if s.relaxed[r] == 0:
-                if s.active[r] != 0:
-                    s.sweeps[r] += 1
-                    unrelaxed += 1
-                else:
-                    s.relaxed[r] = 1
-            s.active[r] = 0
-        s.unrelaxed[None] = unrelaxed
+    """Count the sweep, mark replicas that just relaxed, and reset `active` (the
+    GPU schedule): a thread per replica, the unrelaxed ones counted with an
+    integer atomic (the same count in any order). A one-task loop over the
+    replicas ran wrongly on Vulkan (lavapipe) at 128 replicas: only the first
+    two were ever marked relaxed (see flight._tally_flying)."""
+    s.unrelaxed[None] = 0
+    for r in s.seed:
+        if s.relaxed[r] == 0:
+            if s.active[r] != 0:
+                s.sweeps[r] += 1
+                ti.atomic_add(s.unrelaxed[None], 1)
+            else:
+                s.relaxed[r] = 1
+        s.active[r] = 0
 
 
 @ti.kernel

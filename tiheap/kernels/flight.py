@@ -205,17 +205,34 @@ def _block_counts(s: ti.template()):
 @ti.func
 def _tally_flying(s: ti.template(), parts: ti.template()):
     """flying_count, busy and flying_total from per-part counts parts[r, :] (rows
-    or row blocks), in one task (each top-level statement would be a pass)."""
-    for _ in range(1):
-        total = 0
-        for r in range(s.seed.shape[0]):
+    or row blocks).
+
+    CPU schedules: in one task (each top-level loop is a pass with a fixed cost
+    there, and R is small). GPU schedule: a thread per replica and an integer
+    atomic for the total (the same sum in any order). A one-task loop over the
+    replicas ran wrongly on Vulkan (lavapipe): with 8+ replicas it stopped after
+    replica 2 when it also added to a global, and summing into a local only moved
+    the failure to larger batches (the avalanche's tally, at 128 replicas)."""
+    if ti.static(s.site_parallel):
+        s.flying_total[None] = 0
+        for r in s.seed:
             c = 0
             for x in range(parts.shape[1]):
                 c += parts[r, x]
             s.flying_count[r] = c
             s.busy[r] = 1 if c > 0 else 0
-            total += c
-        s.flying_total[None] = total
+            ti.atomic_add(s.flying_total[None], c)
+    else:
+        for _ in range(1):
+            total = 0
+            for r in range(s.seed.shape[0]):
+                c = 0
+                for x in range(parts.shape[1]):
+                    c += parts[r, x]
+                s.flying_count[r] = c
+                s.busy[r] = 1 if c > 0 else 0
+                total += c
+            s.flying_total[None] = total
 
 
 # ---- row pipeline (CPU schedules) -------------------------------------------------------
