@@ -239,14 +239,24 @@ def _u32(buf, offset: int) -> int:
     return int.from_bytes(buf.raw[offset:offset + 4], "little")
 
 
+def _cuda_device0(library: str | None):
+    """(the driver library, CUDA device 0's handle) after cuInit, or None; may raise
+    (the callers catch everything)."""
+    cu = ctypes.CDLL(library or LIBCUDA)
+    dev = ctypes.c_int(0)
+    if cu.cuInit(0) != 0 or cu.cuDeviceGet(ctypes.byref(dev), 0) != 0:
+        return None
+    return cu, dev
+
+
 def cuda_device(library: str | None = None) -> tuple[str, str] | None:
     """(name, "discrete" or "integrated") of CUDA device 0, the one Taichi
     uses; None on any failure. Never raises."""
     try:
-        cu = ctypes.CDLL(library or LIBCUDA)
-        dev = ctypes.c_int(0)
-        if cu.cuInit(0) != 0 or cu.cuDeviceGet(ctypes.byref(dev), 0) != 0:
+        opened = _cuda_device0(library)
+        if opened is None:
             return None
+        cu, dev = opened
         name = ctypes.create_string_buffer(256)
         if cu.cuDeviceGetName(name, len(name), dev) != 0:
             return None
@@ -265,10 +275,10 @@ def cuda_memory(library: str | None = None) -> int | None:
     """Total memory of CUDA device 0 in bytes (cuDeviceTotalMem_v2); None on
     any failure. Never raises."""
     try:
-        cu = ctypes.CDLL(library or LIBCUDA)
-        dev = ctypes.c_int(0)
-        if cu.cuInit(0) != 0 or cu.cuDeviceGet(ctypes.byref(dev), 0) != 0:
+        opened = _cuda_device0(library)
+        if opened is None:
             return None
+        cu, dev = opened
         total = ctypes.c_size_t(0)
         total_mem = _fn(cu, "cuDeviceTotalMem_v2", ctypes.c_int,
                         ctypes.POINTER(ctypes.c_size_t), ctypes.c_int)
