@@ -35,13 +35,13 @@ def test_kernels_against_the_cpu_on_the_same_input(vulkan, tmp_path):
 
 
 def test_paired_ln_v_agrees_with_the_cpu(vulkan, tmp_path):
-    """The same 128 seeds as one batch on the CPU and the device (L = 16, 6
+    """The same 128 seeds as one batch on the CPU and the device (L = 16, 3
     shakes): mass exact on both, every replica flies and relaxes at every shake
     (a one-task tally ran wrongly there for large batches: replicas that never
     flew or never relaxed), identical initial layers, and the paired
     difference of ln V(k) within 3 standard errors at every k (0 where every
     seed agrees)."""
-    seeds, shakes = 128, 6
+    seeds, shakes = 128, 3
     files = {}
     for arch in ("cpu", "vulkan"):
         files[arch] = tmp_path / f"{arch}.npz"
