@@ -240,12 +240,12 @@ def _u32(buf, offset: int) -> int:
 
 
 def _cuda_device0(library: str | None):
-    """(the driver library, CUDA device 0's handle) after cuInit, or None; may raise
-    (the callers catch everything)."""
+    """(the driver library, CUDA device 0's handle) after cuInit. Raises OSError
+    where there is none (the callers catch everything and answer None)."""
     cu = ctypes.CDLL(library or LIBCUDA)
     dev = ctypes.c_int(0)
     if cu.cuInit(0) != 0 or cu.cuDeviceGet(ctypes.byref(dev), 0) != 0:
-        return None
+        raise OSError("no CUDA device 0")
     return cu, dev
 
 
@@ -253,10 +253,7 @@ def cuda_device(library: str | None = None) -> tuple[str, str] | None:
     """(name, "discrete" or "integrated") of CUDA device 0, the one Taichi
     uses; None on any failure. Never raises."""
     try:
-        opened = _cuda_device0(library)
-        if opened is None:
-            return None
-        cu, dev = opened
+        cu, dev = _cuda_device0(library)
         name = ctypes.create_string_buffer(256)
         if cu.cuDeviceGetName(name, len(name), dev) != 0:
             return None
@@ -275,10 +272,7 @@ def cuda_memory(library: str | None = None) -> int | None:
     """Total memory of CUDA device 0 in bytes (cuDeviceTotalMem_v2); None on
     any failure. Never raises."""
     try:
-        opened = _cuda_device0(library)
-        if opened is None:
-            return None
-        cu, dev = opened
+        cu, dev = _cuda_device0(library)
         total = ctypes.c_size_t(0)
         total_mem = _fn(cu, "cuDeviceTotalMem_v2", ctypes.c_int,
                         ctypes.POINTER(ctypes.c_size_t), ctypes.c_int)
