@@ -9,7 +9,7 @@ observe_every = 0) shakes once untimed (that compiles the kernels for this L),
 then `--shakes` times (`--big-shakes` times for L >= 2048, where a shake
 takes a minute); after each timed shake the observables are computed on
 the host the way the shake loop does it (the density quanta copied from the
-device with to_numpy, then `tiheap.analysis.coarsening.shake_observables`).
+device with to_numpy, then `tiheap.analysis.fields.shake_observables`).
 Prints the median seconds of a shake and of the observables and the ratio of
 the medians, the ratio of the fastest of each (the least disturbed by other
 load on a shared machine) and the range of the per-shake ratios.
@@ -39,7 +39,7 @@ def main() -> int:
     from tiheap import backend
 
     arch = backend.init(args.arch, args.threads)
-    from tiheap.analysis.coarsening import shake_observables
+    from tiheap.analysis.fields import shake_observables
     from tiheap.params import Params
     from tiheap.simulation import Simulation
 

@@ -1,6 +1,6 @@
 """Heap census, structure factor, R growth, collapse: synthetic data with known answers.
 
-Pure NumPy/SciPy (tiheap.analysis.coarsening imports no Taichi); fast.
+Pure NumPy/SciPy (tiheap.analysis.fields and .scaling import no Taichi); fast.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 
-from tiheap.analysis import coarsening as co
+from tiheap.analysis import fields, scaling
 from tiheap.params import QUANTA_PER_GRAIN
 
 
@@ -44,14 +44,14 @@ def test_two_heaps_touching_across_the_periodic_edge_are_one():
     n = np.full((16, 16), 0.5)
     n[0:3, 5:8] = 3.0  # touches the top edge ...
     n[14:16, 6:7] = 2.0  # ... and continues from the bottom edge
-    c = co.heap_census(n)
+    c = fields.heap_census(n)
     assert c.heaps == 1
     assert c.heap_sites.tolist() == [9 + 2]
     # Across the left/right edge and through a corner (all four corners 4-connected).
     m = np.full((10, 12), 0.1)
     m[4, 0] = m[4, 11] = 5.0
     m[0, 0] = m[9, 0] = m[0, 11] = m[9, 11] = 5.0
-    c2 = co.heap_census(m)
+    c2 = fields.heap_census(m)
     assert c2.heaps == 2
     assert sorted(c2.heap_sites.tolist()) == [2, 4]
     # Not touching (a gap of one row at the edge): two heaps.
@@ -59,23 +59,23 @@ def test_two_heaps_touching_across_the_periodic_edge_are_one():
     n2[0:3, 5:8] = 3.0
     n2[14, 6] = 2.0
     n2[13, 6] = 2.0
-    assert co.heap_census(n2).heaps == 2
+    assert fields.heap_census(n2).heaps == 2
 
 
 def test_checkerboard_is_no_heap_with_the_default_min_sites():
     L = 8
     i, j = np.indices((L, L))
     n = 1.0 + 0.5 * ((i + j) % 2 * 2 - 1)  # 0.5 / 1.5, mean 1
-    c = co.heap_census(n)
+    c = fields.heap_census(n)
     assert c.threshold == 1.0
     assert c.heaps == 0 and c.gas_fraction == 1.0 and c.mean_heap_mass == 0.0
     # Every other site is above the mean, each isolated: with min_sites = 1 they
     # are L^2 / 2 one-site heaps.
-    c1 = co.heap_census(n, min_sites=1)
+    c1 = fields.heap_census(n, min_sites=1)
     assert c1.heaps == L * L // 2
     assert c1.gas_fraction == pytest.approx(0.5 * L * L / 2 / (L * L))
     # A uniform layer: nothing above its mean.
-    u = co.heap_census(np.full((8, 8), 2.0))
+    u = fields.heap_census(np.full((8, 8), 2.0))
     assert u.heaps == 0 and u.gas_fraction == 1.0
 
 
@@ -83,7 +83,7 @@ def test_labels_match_a_flood_fill_on_the_torus():
     rng = np.random.default_rng(1)
     for p in (0.3, 0.5, 0.6):
         mask = rng.random((23, 17)) < p
-        labels, count = co.label_torus(mask)
+        labels, count = fields.label_torus(mask)
         assert count == _torus_bruteforce(mask)
         assert set(np.unique(labels[mask])) == set(range(1, count + 1))
         assert (labels[~mask] == 0).all()
@@ -99,7 +99,7 @@ def test_heap_plus_gas_is_total_exactly_in_quanta():
     for _trial in range(20):
         L = int(rng.integers(4, 40))
         nq = rng.integers(0, 5 * QUANTA_PER_GRAIN, size=(L, L)).astype(np.int32)
-        c = co.heap_census(nq, per_grain=QUANTA_PER_GRAIN, min_sites=int(rng.integers(1, 4)))
+        c = fields.heap_census(nq, per_grain=QUANTA_PER_GRAIN, min_sites=int(rng.integers(1, 4)))
         assert c.exact
         # Three independent integer sums: the identity is checked, not built in.
         assert c.heap_quanta + c.gas_quanta == c.total_quanta == int(nq.sum(dtype=np.int64))
@@ -108,7 +108,7 @@ def test_heap_plus_gas_is_total_exactly_in_quanta():
         assert c.gas_fraction == c.gas_quanta / c.total_quanta
     # Float input: the same sums in float64, within the recursive-summation bound.
     n = rng.random((64, 64)) * 3
-    c = co.heap_census(n)
+    c = fields.heap_census(n)
     assert not c.exact
     bound = 2 * n.size * 2.0**-53 * np.abs(n).sum()
     assert abs(c.heap_mass + c.gas_mass - c.total_mass) <= bound
@@ -119,14 +119,14 @@ def test_census_threshold_and_masses():
     n[2:4, 2:4] = 2.0  # a heap of 4 sites, mass 8
     n[8, 8:11] = 1.0  # a heap of 3 sites, mass 3
     n[6, 0] = 0.5  # gas
-    c = co.heap_census(n, threshold=0.4)
+    c = fields.heap_census(n, threshold=0.4)
     assert c.heaps == 2
     assert sorted(c.heap_masses.tolist()) == [3.0, 8.0]
     assert c.mean_heap_mass == 5.5
     assert c.gas_mass == 0.5 and c.gas_fraction == 0.5 / 11.5
-    assert co.heap_census(n, threshold=1.5).heaps == 1  # strict: n = 1 is not above 1
+    assert fields.heap_census(n, threshold=1.5).heaps == 1  # strict: n = 1 is not above 1
     with pytest.raises(ValueError):
-        co.heap_census(np.zeros((4, 4)))
+        fields.heap_census(np.zeros((4, 4)))
 
 
 # ---- structure factor -------------------------------------------------------------
@@ -137,12 +137,12 @@ def test_q1_of_a_sine_pattern_is_its_wave_number():
     x, y = np.indices((L, L))
     for m in (1, 4, 8, 16, 32):
         n = 1.0 + 0.5 * np.cos(2 * np.pi * m * x / L + 0.3)  # the phase keeps m = L/2
-        rs = co.radial_structure_factor(n)
+        rs = fields.radial_structure_factor(n)
         assert rs.q1 == pytest.approx(2 * np.pi * m / L, rel=1e-10)
         assert rs.R == pytest.approx(L / m, rel=1e-10)
     # A diagonal wave vector (3, 4): |m| = 5, found in the shell s = 5.
     n = 2.0 + np.cos(2 * np.pi * (3 * x + 4 * y) / L)
-    rs = co.radial_structure_factor(n)
+    rs = fields.radial_structure_factor(n)
     assert rs.q1 == pytest.approx(2 * np.pi * 5 / L, rel=1e-10)
     assert int(np.argmax(rs.S)) == 5
 
@@ -151,7 +151,7 @@ def test_radial_S_parseval_and_mode_counts():
     rng = np.random.default_rng(3)
     for L in (16, 17, 32):
         n = rng.random((L, L))
-        rs = co.radial_structure_factor(n)
+        rs = fields.radial_structure_factor(n)
         # Shells 0..L//2 hold the modes with round(|m|) <= L//2 of the full plane.
         mx = np.fft.fftfreq(L) * L
         s = np.rint(np.hypot(mx[:, None], mx[None, :])).astype(int)
@@ -162,7 +162,7 @@ def test_radial_S_parseval_and_mode_counts():
         np.testing.assert_allclose(rs.S, ref, rtol=1e-10, atol=1e-14)
         # With all shells (to the corners), Parseval: sum_m S = sum (n - nbar)^2.
         assert full.sum() == pytest.approx(((n - n.mean()) ** 2).sum(), rel=1e-10)
-    assert co.radial_structure_factor(np.full((8, 8), 3.0)).q1 == 0.0
+    assert fields.radial_structure_factor(np.full((8, 8), 3.0)).q1 == 0.0
 
 
 def test_shake_observables_from_quanta():
@@ -170,7 +170,7 @@ def test_shake_observables_from_quanta():
     x, _ = np.indices((L, L))
     n = 1.0 + 0.8 * np.sin(2 * np.pi * 4 * x / L)
     nq = np.rint(n * QUANTA_PER_GRAIN).astype(np.int32)
-    obs = co.shake_observables(nq)
+    obs = fields.shake_observables(nq)
     assert set(obs) == {"heaps", "mean_heap_mass", "gas_fraction", "q1"}
     assert isinstance(obs["heaps"], int) and obs["heaps"] == 4  # four stripes round the torus
     assert obs["q1"] == pytest.approx(2 * np.pi * 4 / L, rel=1e-6)
@@ -185,14 +185,14 @@ def test_shake_observables_from_quanta():
 def test_length_growth_slope_and_window():
     k = np.arange(0, 101)
     R = 3.0 * np.maximum(k, 1) ** 0.4
-    g = co.length_growth(k, R)
+    g = scaling.length_growth(k, R)
     assert g["fit"].slope == pytest.approx(0.4, abs=1e-12) and g["source"] == "all k >= 1"
-    g2 = co.length_growth(k, R, window=(10, 50))
+    g2 = scaling.length_growth(k, R, window=(10, 50))
     assert g2["n"] == 41 and g2["fit"].slope == pytest.approx(0.4, abs=1e-12)
     # Window from V: flat to k0 = 10, V ~ k^1.2 to ks = 60, then flat; R = V^(1/3).
     kk = np.maximum(k, 1).astype(float)
     V = np.clip(kk, 10, 60) ** 1.2
-    g3 = co.length_growth(k, V ** (1 / 3), V=V)
+    g3 = scaling.length_growth(k, V ** (1 / 3), V=V)
     assert g3["source"].startswith("fast growth")
     assert g3["window"][0] == pytest.approx(10, rel=0.05)
     assert g3["window"][1] == pytest.approx(60, rel=0.05)
@@ -225,22 +225,22 @@ def test_collapse_is_zero_for_self_similar_and_positive_otherwise():
         # Self-similar: S = R^2 F(q R) (amplitude and shape fixed).
         n = _field_with_spectrum(L, lambda s, s_R=s_R: (L / s_R) ** 2 * 1e-6
                                  * shape(s / s_R), seed=i)
-        curves_ss.append(co.radial_structure_factor(n).S)
+        curves_ss.append(fields.radial_structure_factor(n).S)
         # Not self-similar: the low-q side sharpens as R grows.
         n2 = _field_with_spectrum(L, lambda s, s_R=s_R, a=1.0 + 1.5 * i: 1e-6
                                   * shape(s / s_R, a), seed=10 + i)
-        curves_not.append(co.radial_structure_factor(n2).S)
+        curves_not.append(fields.radial_structure_factor(n2).S)
     q = 2 * np.pi * np.arange(L // 2 + 1) / L
     for norm in ("variance", "q1^2"):
-        ss = co.scaling_collapse(q, curves_ss, normalize=norm)
+        ss = scaling.scaling_collapse(q, curves_ss, normalize=norm)
         assert ss.spread < 0.02, (norm, ss.spread)
         assert np.isfinite(ss.spread_x).all()
-    bad = co.scaling_collapse(q, curves_not)
+    bad = scaling.scaling_collapse(q, curves_not)
     assert bad.spread > 0.2
     # q1^2 S also sees an amplitude that changes: same shapes, variance x 4 each time.
     amp = [c * 4.0**i for i, c in enumerate(curves_ss)]
-    assert co.scaling_collapse(q, amp, normalize="variance").spread < 0.02
-    assert co.scaling_collapse(q, amp, normalize="q1^2").spread > 1.0
+    assert scaling.scaling_collapse(q, amp, normalize="variance").spread < 0.02
+    assert scaling.scaling_collapse(q, amp, normalize="q1^2").spread > 1.0
 
 
 # ---- heap-size distribution -----------------------------------------------------------------
@@ -249,16 +249,34 @@ def test_collapse_is_zero_for_self_similar_and_positive_otherwise():
 def test_heap_size_distribution_is_a_density():
     rng = np.random.default_rng(0)
     parts = [rng.exponential(5.0, 200), rng.exponential(5.0, 300)]
-    d = co.heap_size_distribution(parts, bins=10)
+    d = scaling.heap_size_distribution(parts, bins=10)
     assert d["n_heaps"] == 500
     assert (d["density"] * np.diff(d["edges"])).sum() == pytest.approx(1.0)
     assert d["mean_mass"] == pytest.approx(np.concatenate(parts).mean())
-    c = co.heap_census(np.pad(np.full((3, 3), 4.0), 5))
-    d2 = co.heap_size_distribution([c], bins=3, scaled=False)
+    c = fields.heap_census(np.pad(np.full((3, 3), 4.0), 5))
+    d2 = scaling.heap_size_distribution([c], bins=3, scaled=False)
     assert d2["n_heaps"] == 1 and math.isclose(d2["mean_mass"], 36.0)
 
 
 def test_importable_without_taichi():
-    code = ("import sys, tiheap.analysis.coarsening as c; "
+    code = ("import sys, tiheap.analysis.fields, tiheap.analysis.scaling; "
             "assert 'taichi' not in sys.modules, 'taichi imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_the_old_module_name_warns_and_names_the_new_home():
+    """tiheap.analysis.coarsening (before issue #20's split) still answers every
+    old name, with a DeprecationWarning that says where the name lives now."""
+    import warnings
+
+    from tiheap.analysis import coarsening
+
+    with pytest.warns(DeprecationWarning, match="import heap_census from tiheap.analysis.fields"):
+        assert coarsening.heap_census is fields.heap_census
+    with pytest.warns(DeprecationWarning, match="tiheap.analysis.scaling"):
+        assert coarsening.scaling_collapse is scaling.scaling_collapse
+    assert set(coarsening.MOVED) == set(fields.__all__) | set(scaling.__all__)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(AttributeError):
+            coarsening.no_such_name  # noqa: B018

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from tiheap.analysis.coarsening import shake_observables
+from tiheap.analysis.fields import shake_observables
 from tiheap.batch import Batch
 from tiheap.job import RunOptions, run_job
 from tiheap.output.writers import SeriesWriter

@@ -35,8 +35,8 @@
 - `scaling`: across shakes and runs: growth of R, scaling collapse with its
   spread, heap-size distribution (`length_growth`, `scaling_collapse`,
   `heap_size_distribution`).
-- `coarsening`: the two above under their old module name (compatibility).
-  Reading sweep stores (`snapshot_observables`, `ensemble_coarsening`) is in
+- `coarsening`: deprecated; its names warn and say which of the two above
+  holds them now. Reading sweep stores (`snapshot_observables`, `ensemble_coarsening`) is in
   `tiheap.experiments.coarsening_evidence`.
 
 Each module's docstring states the exact definitions.

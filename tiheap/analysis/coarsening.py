@@ -1,53 +1,34 @@
-"""Coarsening beyond V, as it was imported before the split (issue #20).
+"""Deprecated: the old module of the coarsening observables (before issue #20's split).
 
-A compatibility module: it holds no code, only the old public names, from
-where they live now --
+Every name it had now lives in one of two modules, and reading one of them
+from here warns with a `DeprecationWarning` naming its new home:
 
 - `tiheap.analysis.fields`: the field observables of one density field
-  (heap census, gas fraction, S(q), q1; `shake_observables`, the per-shake
-  columns of the shake loop);
+  (heap census, gas fraction, S(q), q1; `shake_observables`);
 - `tiheap.analysis.scaling`: what is done with them across shakes and runs
-  (growth of R, the scaling collapse, the heap-size distribution);
-- `tiheap.experiments.coarsening_evidence`: `snapshot_observables` and
-  `ensemble_coarsening`, which read sweep stores and assemble the evidence.
-  They are not re-exported here: analysis is below experiments and does not
-  import it (scripts/import_graph.py).
+  (growth of R, the scaling collapse, the heap-size distribution).
 
-Pure NumPy/SciPy (no Taichi). New code imports from the modules above.
+Reading sweep stores (`snapshot_observables`, `ensemble_coarsening`) is in
+`tiheap.experiments.coarsening_evidence`. Pure NumPy/SciPy (no Taichi).
 """
 
 from __future__ import annotations
 
-from .fields import (
-    DEFAULT_MIN_SITES,
-    HeapCensus,
-    RadialS,
-    first_moment,
-    heap_census,
-    label_torus,
-    radial_structure_factor,
-    shake_observables,
-)
-from .scaling import (
-    DEFAULT_COLLAPSE_WINDOW,
-    Collapse,
-    heap_size_distribution,
-    length_growth,
-    scaling_collapse,
-)
+import importlib
+import warnings
 
-__all__ = [
-    "DEFAULT_COLLAPSE_WINDOW",
-    "DEFAULT_MIN_SITES",
-    "Collapse",
-    "HeapCensus",
-    "RadialS",
-    "first_moment",
-    "heap_census",
-    "heap_size_distribution",
-    "label_torus",
-    "length_growth",
-    "radial_structure_factor",
-    "scaling_collapse",
-    "shake_observables",
-]
+from . import fields, scaling
+
+#: Each old name and the module that holds it now.
+MOVED = {name: module.__name__ for module in (fields, scaling) for name in module.__all__}
+
+__all__: list[str] = []  # nothing new is imported from here
+
+
+def __getattr__(name: str):
+    new = MOVED.get(name)
+    if new is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    warnings.warn(f"tiheap.analysis.coarsening is deprecated: import {name} from {new}",
+                  DeprecationWarning, stacklevel=2)
+    return getattr(importlib.import_module(new), name)
