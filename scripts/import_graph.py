@@ -3,9 +3,10 @@
     python scripts/import_graph.py [--modules] [--package DIR]
 
 Reads every module of the package with `ast` (nothing is imported), collects
-its imports of tiheap modules -- at module level and inside functions alike,
-since a lazy import is a dependency too; only those under
-``if TYPE_CHECKING:`` are left out, being annotations -- and prints the graph
+its imports of tiheap modules -- at module level, inside functions (a lazy
+import is a dependency too) and under ``if TYPE_CHECKING:`` alike (an
+annotation that names a module above is an arrow the wrong way, and two
+modules naming each other a cycle) -- and prints the graph
 between units: a top-level module (``records``, ``simulation``) or a
 subpackage (``kernels``, ``output``, ``sweep``). It then reports
 
@@ -68,19 +69,11 @@ def module_name(path: Path, root: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _is_type_checking(test: ast.expr) -> bool:
-    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
-
-
 def _imports(tree: ast.AST) -> Iterable[ast.Import | ast.ImportFrom]:
-    """Every import statement, outside `if TYPE_CHECKING:` blocks."""
+    """Every import statement, `if TYPE_CHECKING:` blocks and functions included."""
     stack = [tree]
     while stack:
         node = stack.pop()
-        if isinstance(node, ast.If) and _is_type_checking(node.test):
-            stack.extend(node.orelse)
-            continue
         if isinstance(node, ast.Import | ast.ImportFrom):
             yield node
         stack.extend(ast.iter_child_nodes(node))
@@ -191,7 +184,7 @@ def report(root: Path, show_modules: bool = False) -> tuple[str, bool]:
     modules = module_graph(root)
     units = unit_graph(modules)
     lines = [f"{PACKAGE} import graph: {len(modules)} modules in {len(units)} units "
-             f"(lazy imports included, TYPE_CHECKING ones not)", "", "floors, low to high:"]
+             f"(lazy and TYPE_CHECKING imports included)", "", "floors, low to high:"]
     lines += [f"  {i:2d}  {', '.join(u for u in floor)}" for i, floor in enumerate(LAYERS)]
     lines += ["", "units:"]
     for u in sorted(units, key=lambda u: (layer_of(u) if layer_of(u) is not None else -1, u)):

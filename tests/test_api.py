@@ -30,3 +30,17 @@ def test_lazy_names_are_the_classes_and_unknown_names_raise():
         assert "no_such_name" in str(e)
     else:
         raise AssertionError("an unknown name did not raise AttributeError")
+
+
+def test_old_names_warn_and_say_what_replaces_them():
+    """PooledLattices (the loop's base before it owned the loop) still answers,
+    with a DeprecationWarning naming ShakeLoop; other unknown names still raise."""
+    import pytest
+
+    from tiheap import simulation
+
+    with pytest.warns(DeprecationWarning, match="use tiheap.simulation.ShakeLoop"):
+        assert simulation.PooledLattices is simulation.ShakeLoop
+    assert "PooledLattices" not in simulation.__all__
+    with pytest.raises(AttributeError, match="no_such_name"):
+        simulation.no_such_name  # noqa: B018

@@ -35,7 +35,7 @@ def test_finds_cycles_and_upward_and_sideways_arrows(tmp_path):
         "params.py": "from .errors import E\n"
                      "def f():\n    from .simulation import Simulation  # lazy: still counts\n",
         "simulation.py": "from typing import TYPE_CHECKING\nfrom . import params\n"
-                         "if TYPE_CHECKING:\n    from .job import X  # annotations: left out\n",
+                         "if TYPE_CHECKING:\n    from .job import X  # annotations count too\n",
         "job.py": "",
         "output/__init__.py": "",
         "output/a.py": "from ..baselines import b\nfrom . import c\n",
@@ -45,19 +45,20 @@ def test_finds_cycles_and_upward_and_sideways_arrows(tmp_path):
     })
     mods = g.module_graph(pkg)
     assert mods["tiheap.params"] == {"tiheap.errors", "tiheap.simulation"}
-    assert mods["tiheap.simulation"] == {"tiheap.params"}  # not job (TYPE_CHECKING)
+    assert mods["tiheap.simulation"] == {"tiheap.job", "tiheap.params"}  # TYPE_CHECKING counts
     assert mods["tiheap.output.a"] == {"tiheap.baselines.b", "tiheap.output.c"}
     assert mods["tiheap.baselines.b"] == {"tiheap.errors"}
     assert g.cycles(mods) == [["tiheap.output.a", "tiheap.output.c"],
                               ["tiheap.params", "tiheap.simulation"]]
     up, side, unplaced = g.arrows(mods)
     assert up == ["params (floor 2) -> simulation (floor 5): tiheap.params imports "
-                  "tiheap.simulation"]
+                  "tiheap.simulation",
+                  "simulation (floor 5) -> job (floor 9): tiheap.simulation imports tiheap.job"]
     assert side == ["output -> baselines (both floor 7): tiheap.output.a imports "
                     "tiheap.baselines.b"]
     assert unplaced == []
     text, ok = g.report(pkg)
-    assert not ok and "NOT OK" in text and "upward arrows: 1" in text
+    assert not ok and "NOT OK" in text and "upward arrows: 2" in text
 
 
 def test_a_new_unit_must_be_given_a_floor(tmp_path):
@@ -78,4 +79,19 @@ def test_the_package_graph():
     mods = g.module_graph(REPO / "tiheap")
     up, side, unplaced = g.arrows(mods)
     assert up == [] and side == [] and unplaced == []
+    # The callback protocol names the loop by a Protocol, not by importing it
+    # (it did under TYPE_CHECKING: a cycle with simulation, which imports it).
+    assert "tiheap.simulation" not in mods["tiheap.callbacks"]
     assert g.cycles(mods) == []
+
+
+def test_a_type_checking_import_can_make_a_cycle(tmp_path):
+    g = _load()
+    pkg = _package(tmp_path, {
+        "__init__.py": "", "errors.py": "",
+        "callbacks.py": "from typing import TYPE_CHECKING\n"
+                        "if TYPE_CHECKING:\n    from .simulation import Simulation\n",
+        "simulation.py": "from .callbacks import Callback\n",
+    })
+    mods = g.module_graph(pkg)
+    assert g.cycles(mods) == [["tiheap.callbacks", "tiheap.simulation"]]

@@ -7,13 +7,27 @@ Imports no Taichi (writers and their tests can use it anywhere).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Protocol
 
 from .schedules import Every, Schedule
 
-if TYPE_CHECKING:  # annotations only: the simulation pulls in the kernels
+if TYPE_CHECKING:  # annotations only
     from .records import ShakeRecord
-    from .simulation import Simulation
+
+
+class Loop(Protocol):
+    """What a callback is handed: a `tiheap.simulation.Simulation` (one run) or a
+    `tiheap.batch.Batch` (R replicas), the two views of the shake loop.
+
+    Named by this protocol rather than imported: the loop imports this module
+    (no import cycle, TYPE_CHECKING blocks included; scripts/import_graph.py).
+    """
+
+    k: int  # the shake just done (0: the initial layer)
+    params: Any  # Params of a Simulation; a tuple of them for a Batch
+
+    def density(self) -> Any:  # grains: (L, L) for a Simulation, (R, L, L) for a Batch
+        ...
 
 
 class Callback:
@@ -26,13 +40,13 @@ class Callback:
 
     schedule: Schedule = Every(1)
 
-    def start(self, sim: Simulation) -> None:  # noqa: B027 - optional hook
+    def start(self, sim: Loop) -> None:  # noqa: B027 - optional hook
         pass
 
-    def __call__(self, sim: Simulation, record: ShakeRecord) -> None:  # noqa: B027
+    def __call__(self, sim: Loop, record: ShakeRecord) -> None:  # noqa: B027
         pass
 
-    def finish(self, sim: Simulation) -> None:  # noqa: B027
+    def finish(self, sim: Loop) -> None:  # noqa: B027
         pass
 
     def due(self, k: int, last: int) -> bool:

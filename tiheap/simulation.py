@@ -33,7 +33,7 @@ from .records import CORE_COLUMNS, ShakeRecord, default_observe_every
 # The record schema (ShakeRecord, SERIES_COLUMNS) is tiheap.records' and the
 # callback protocol tiheap.callbacks': both need no Taichi, and nothing imports
 # them from here any more.
-__all__ = ["PooledLattices", "ShakeLoop", "Simulation", "advance", "kernel_schedule",
+__all__ = ["ShakeLoop", "Simulation", "advance", "kernel_schedule",
            "mass_quanta", "observe_replicas", "relax"]
 
 #: RK4 steps per kernel launch of each flight schedule (kernels/flight.py);
@@ -404,8 +404,16 @@ class ShakeLoop:
                 raise first  # a failing finish is the error when nothing else failed
 
 
-#: The older name of the loop's base (it was the state pool's part only).
-PooledLattices = ShakeLoop
+def __getattr__(name: str):
+    """`PooledLattices`, the older name of the loop's base (it was the state
+    pool's part only), warns and answers `ShakeLoop`."""
+    if name == "PooledLattices":
+        import warnings
+
+        warnings.warn("tiheap.simulation.PooledLattices is deprecated: use "
+                      "tiheap.simulation.ShakeLoop", DeprecationWarning, stacklevel=2)
+        return ShakeLoop
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class Simulation(ShakeLoop):
