@@ -3,8 +3,9 @@
     python scripts/ab_flight.py THREADS L K0 K1 SCHED:BLOCKS:SKIP[:VARIANT] [...]
 
 Each configuration (schedule "rows" or "replicas", row blocks, skipping 0/1,
-and a kernel variant of scripts/variants/bounce_parts.patch, which must be
-applied for one to be named) gets its own State of the bench workload
+and a kernel variant of the bounce-parts patch, `git show
+398e5ff:scripts/variants/bounce_parts.patch`, which must be applied in a
+worktree for one to be named; docs/performance.md) gets its own State of the bench workload
 (defaults, gamma = 10, seed 1); every shake 1..K1 is run in every
 configuration in turn, so load from elsewhere hits all of them alike. Prints,
 per configuration, the mean wall time of a shake and of its flight over
@@ -41,8 +42,9 @@ for spec in sys.argv[5:]:
     s.skip = bool(int(skip))
     if variant and variant[0]:
         if not hasattr(s, "variant"):
-            sys.exit(f"{spec}: kernel variants need scripts/variants/bounce_parts.patch "
-                     f"applied (in a worktree; see scripts/variants/README.md)")
+            sys.exit(f"{spec}: kernel variants need the measurement patch applied in a "
+                     f"worktree: git show 398e5ff:scripts/variants/bounce_parts.patch "
+                     f"(docs/performance.md)")
         s.variant = variant[0]  # read by the patched kernels at compile time
     s.set_replicas([p.seed], [p.gamma], [p.nbar], [p.delta])
     observe.init_layer(s)

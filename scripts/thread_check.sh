@@ -9,7 +9,7 @@ export TI_SKIP_VERSION_CHECK=ON
 P=${PYTHON:-.venv/bin/python}
 uptime
 $P -m tiheap bench --L 128 512 --threads 1 2 --baselines 128 512 1024 --agreement-seeds 0 \
-    --reference-L 0 --json "${1:-bench.json}" 2>&1 | grep -v "^\[Taichi\]"
+    --json "${1:-bench.json}" 2>&1 | grep -v "^\[Taichi\]"
 $P scripts/ab_flight.py 2 128 6 15 replicas:2:1 rows:2:1 rows:4:1 2>&1 | grep -v "^\[Taichi\]"
 $P scripts/ab_flight.py 2 512 2 4 rows:8:1 rows:8:0 replicas:8:1 2>&1 | grep -v "^\[Taichi\]"
 $P scripts/flight_cost.py 1 512 2 4 2>&1 | grep -v "^\[Taichi\]" | sed 's/^/alone: /'

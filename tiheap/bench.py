@@ -369,7 +369,7 @@ def thread_scaling(threads: list[int], Ls: list[int], shakes: int, repeats: int,
             js = Path(tmp) / f"bench-{t}.json"
             cmd = [sys.executable, "-m", "tiheap", "bench", "--L", *map(str, Ls),
                    "--shakes", str(shakes), "--repeats", str(repeats), "--arch", arch,
-                   "--threads", str(t), "--reference-L", str(reference_L or 0),
+                   "--threads", str(t),
                    "--replicas", str(replicas), "--replica-L", str(replica_L),
                    "--agreement-seeds", "0", "--json", str(js)]
             if baselines:
@@ -429,8 +429,20 @@ def run_bench(Ls: list[int], shakes: int, repeats: int, arch: str,
               threads: int | list[int] | None, reference_L: int | None, json_path: Path | None,
               out=sys.stdout, replicas: int = 0, replica_L: int = 128,
               baselines: list[int] | None = None, agreement_seeds: int = 8) -> dict:
-    """The bench (module docstring). Several thread counts: `thread_scaling`."""
+    """The bench (module docstring). Several thread counts: `thread_scaling`.
+
+    `reference_L` is deprecated and does nothing (a DeprecationWarning where it
+    is set): the bit-for-bit check against the NumPy reference is
+    tests/test_bench_reference.py's, since the reference ships only with a checkout.
+    """
     from . import backend
+
+    if reference_L:
+        import warnings
+
+        warnings.warn("run_bench's reference_L is deprecated and does nothing: the "
+                      "reference check is tests/test_bench_reference.py", DeprecationWarning,
+                      stacklevel=2)
 
     if isinstance(threads, list | tuple):
         if len(threads) > 1:
@@ -462,13 +474,6 @@ def run_bench(Ls: list[int], shakes: int, repeats: int, arch: str,
               f"{r['flight_GBps']:>11.2f} {100 * r['flight_GBps'] / bw:>10.0f}% "
               f"{r['avalanche_GBps']:>9.2f}  "
               + "/".join(f"{100 * x:.0f}%" for x in f), file=out, flush=True)
-    if reference_L:
-        # The bitwise comparison with the NumPy reference is the tests' (the
-        # reference is their oracle and ships only with a checkout):
-        # tests/test_bench_reference.py runs reference_ratio.
-        result["reference"] = None
-        print("vs NumPy reference: compared bit for bit by the tests "
-              "(tests/test_bench_reference.py), not by an installed bench", file=out)
     if replicas:
         br = batch_ratio(replica_L, replicas, shakes)
         result["batch"] = br

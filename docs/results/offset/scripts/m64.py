@@ -167,6 +167,8 @@ class Model64:
     def flight_step(self, h, u, fly, step):
         m, n = self.m, self.n
         dt = m.dt
+        # numpy_script's RK4 step line for line (the duplicates tool pairs the two):
+        # this copy differs only in the statistics it keeps and its random numbers.
         lap = ns.lap
         k1 = m.nu * lap(u) - 1.0
         fly |= k1 > 0.0

@@ -1,19 +1,32 @@
-"""Gather the ensemble files (/tmp/off_*.npz) into docs/results/offset/ensembles.npz
-(per-seed ln V and per-shake statistics, no lattices) and print the tables of the
-README (summary, paired differences)."""
+"""Gather the ensemble files (WORK/off_*.npz, written by rerun.sh) into OUT
+(default: ensembles.npz beside this folder: per-seed ln V and per-shake statistics,
+no lattices) and print the tables of the README (summary, paired differences).
+
+usage: python collect.py WORK [OUT]
+"""
 import glob
+import os
+import sys
 
 import numpy as np
 from summarize import load, ms
 
-OUT = "/work/main/docs/results/offset/ensembles.npz"
+W = sys.argv[1]
+OUT = sys.argv[2] if len(sys.argv) > 2 else os.path.join(os.path.dirname(__file__), "..",
+                                                          "ensembles.npz")
+
+
+def files(*names):
+    return ",".join(os.path.join(W, n) for n in names)
+
+
 sets = {
-    "tiheap": "/tmp/off_tiheap_0_256.npz,/tmp/off_tiheap_256_768.npz",
-    "m64hash_limited": "/tmp/off_m64hash_lim_0.npz,/tmp/off_m64hash_lim_128.npz",
-    "numpy_limited": ",".join(sorted(glob.glob("/tmp/off_m64def_lim_*.npz"),
+    "tiheap": files("off_tiheap_0_256.npz", "off_tiheap_256_768.npz"),
+    "m64hash_limited": files("off_m64hash_lim_0.npz", "off_m64hash_lim_128.npz"),
+    "numpy_limited": ",".join(sorted(glob.glob(os.path.join(W, "off_m64def_lim_*.npz")),
                                      key=lambda f: int(f.split("_")[-1][:-4]))),
-    "numba_limited": "/tmp/off_numba_lim.npz,/tmp/off_numba_lim_256.npz",
-    "numba_adaptive": "/tmp/off_numba_ada.npz,/tmp/off_numba_ada_256.npz",
+    "numba_limited": files("off_numba_lim.npz", "off_numba_lim_256.npz"),
+    "numba_adaptive": files("off_numba_ada.npz", "off_numba_ada_256.npz"),
 }
 data = {n: load(s) for n, s in sets.items()}
 flat = {}

@@ -1,5 +1,11 @@
 """m64 with rng="default" reproduces numpy_script's V series bit for bit;
-m64 with rng="hash" starts from tiheap's initial layer."""
+m64 with rng="hash" starts from tiheap's initial layer.
+
+usage: python check_m64.py WORK   (WORK/off_tiheap_0_256.npz from rerun.sh)
+"""
+import os
+import sys
+
 import numpy as np
 from m64 import Model64, hash_init
 
@@ -15,6 +21,6 @@ for av in ("adaptive", "limited"):
             mm.shake()
             V.append(numpy_script.common.volume(mm.n))
         print(av, seed, "max |dV|/V:", np.max(np.abs(np.array(V) / ref - 1)))
-t = np.load("/tmp/off_tiheap_0_256.npz")
+t = np.load(os.path.join(sys.argv[1], "off_tiheap_0_256.npz"))
 print("hash init == tiheap n0 (seeds 0..7):",
       all(np.array_equal(hash_init(s, 32), t["n0"][s]) for s in range(8)))
