@@ -1,12 +1,17 @@
-"""Shared test setup: Taichi once per session on the CPU, and small Params.
+"""Shared test setup: Taichi once per session on the CPU, small Params, the
+CLI in a subprocess (`tiheap_cli`, `cli_run`), a synthetic sweep store
+(`synthetic_store`) and the comparison of a State's fields with the
+reference's (`state_fields`, `reference_fields`, `assert_same_fields`).
 
 Taichi can be initialised only once per process; whatever needs another
 thread count runs tests/sim_worker.py in a subprocess (see `run_worker`).
 """
 
 import json
+import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +29,63 @@ THREADS = 2
 tiheap.backend.init("cpu", THREADS)
 
 TESTS = Path(__file__).resolve().parent
+ROOT = TESTS.parent
+
+
+def tiheap_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    """`python -m tiheap ARGS` in a fresh process on this checkout; output captured."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", "tiheap", *args], capture_output=True,
+                          text=True, env=env, timeout=timeout)
+
+
+def cli_run(tmp_path_factory, name: str, *args: str) -> Path:
+    """A run of `python -m tiheap ARGS --out <fresh dir>/run` that must succeed;
+    its directory (for module-scoped fixtures of a finished run)."""
+    out = tmp_path_factory.mktemp(name) / "run"
+    r = tiheap_cli(*args, "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def synthetic_store(path: Path, spec: dict, run_data: Callable, skip=()) -> Path:
+    """A sweep store written with tiheap.sweep.store directly (no simulation):
+    every run of `spec` (a sweep spec as a dict) gets `run_data(run)`, a
+    `store.RunData`, except the (gamma, seed) pairs in `skip` (left missing)."""
+    from tiheap.sweep import store as st
+    from tiheap.sweep.spec import parse_spec
+
+    parsed = parse_spec(spec)
+    runs = parsed.runs()
+    st.init_store(path, parsed.to_dict(), parsed.axes, parsed.base_params,
+                  {r.run_id: r.coords for r in runs})
+    for r in runs:
+        if (r.coords.get("gamma"), r.coords.get("seed")) not in skip:
+            assert st.write_run(path, r.run_id, run_data(r)) == "written"
+    return path
+
+
+def state_fields(s) -> dict:
+    """Replica 0 of a State as the reference's layer holds it: density quanta
+    (hops of the last step still in the scatter buffers added in), the bits of
+    h and u, the flying mask and the bounce counts."""
+    nq = s.nq.to_numpy()[0] + s.inc0.to_numpy()[0] + s.inc1.to_numpy()[0]
+    return {"nq": nq, "h": s.h.to_numpy()[0].view(np.uint32),
+            "u": s.u.to_numpy()[0].view(np.uint32), "flying": s.flying.to_numpy()[0] != 0,
+            "nbounce": s.nbounce.to_numpy()[0]}
+
+
+def reference_fields(layer) -> dict:
+    """The same fields of a tests/reference.py layer."""
+    return {"nq": layer.nq, "h": layer.h.view(np.uint32), "u": layer.u.view(np.uint32),
+            "flying": layer.flying, "nbounce": layer.nbounce}
+
+
+def assert_same_fields(got: dict, want: dict, where: str) -> None:
+    """Every field of `want` equal to `got`'s, bit for bit; else where and the first site."""
+    for name in want:
+        bad = np.argwhere(np.asarray(got[name]) != np.asarray(want[name]))
+        assert bad.size == 0, f"{where}: {name} differs at {len(bad)} sites, first {bad[0]}"
 
 
 def small_params(L: int = 16, **changes) -> Params:

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import synthetic_store
 
 from tiheap.experiments.analyze import analyze, format_table
 from tiheap.sweep import store as st
-from tiheap.sweep.spec import parse_spec
 
 K = 60
 GAMMAS = (10.0, 11.0, 12.0, 13.0, 14.0, 15.0)
@@ -35,24 +35,19 @@ def synthetic_V(gamma: float, seed: int) -> np.ndarray:
     return 2.0 * np.exp(f) * noise
 
 
+def _run_data(r) -> st.RunData:
+    V = synthetic_V(r.coords["gamma"], r.coords["seed"])
+    series = {"k": np.arange(K + 1), "V": V, "l": np.cbrt(V), "mass": np.full(K + 1, 64.0)}
+    return st.RunData(series=series, snapshots=np.zeros((0, 8, 8), np.float32),
+                      snapshot_k=np.zeros(0, np.int64),
+                      attrs={"params": r.params.to_dict(), "coords": r.coords, "wall_s": 0.1})
+
+
 @pytest.fixture(scope="module")
 def store(tmp_path_factory) -> Path:
-    spec = parse_spec({"base": {"L": 8, "shakes": K},
-                       "axes": {"gamma": list(GAMMAS), "seeds": SEEDS}})
-    path = tmp_path_factory.mktemp("gc") / "sweep.zarr"
-    runs = spec.runs()
-    st.init_store(path, spec.to_dict(), spec.axes, spec.base_params,
-                  {r.run_id: r.coords for r in runs})
-    for r in runs:
-        g, s = r.coords["gamma"], r.coords["seed"]
-        V = synthetic_V(g, s)
-        series = {"k": np.arange(K + 1), "V": V, "l": np.cbrt(V), "mass": np.full(K + 1, 64.0)}
-        data = st.RunData(series=series, snapshots=np.zeros((0, 8, 8), np.float32),
-                          snapshot_k=np.zeros(0, np.int64),
-                          attrs={"params": r.params.to_dict(), "coords": r.coords,
-                                 "wall_s": 0.1})
-        assert st.write_run(path, r.run_id, data) == "written"
-    return path
+    return synthetic_store(tmp_path_factory.mktemp("gc") / "sweep.zarr",
+                           {"base": {"L": 8, "shakes": K},
+                            "axes": {"gamma": list(GAMMAS), "seeds": SEEDS}}, _run_data)
 
 
 def test_analyze_prints_censored_gamma_c_and_the_new_columns(store: Path) -> None:

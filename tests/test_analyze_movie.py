@@ -18,13 +18,13 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 import pytest
+from conftest import synthetic_store
 
 from tiheap.cli import main
 from tiheap.experiments.analyze import analyze
 from tiheap.movies import make_movies
 from tiheap.output.montage import MontageLayout, fit_tile
 from tiheap.sweep import store as st
-from tiheap.sweep.spec import parse_spec
 
 REPO = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -57,18 +57,12 @@ def fake_run(params, gamma: float, seed: int) -> st.RunData:
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory) -> Path:
-    spec = parse_spec({"base": {"L": L, "shakes": K},
-                       "axes": {"gamma": list(GAMMAS), "seeds": len(K0)},
-                       "snapshots": {"at": list(SNAP_K)}})
-    path = tmp_path_factory.mktemp("an") / "sweep.zarr"
-    runs = spec.runs()
-    st.init_store(path, spec.to_dict(), spec.axes, spec.base_params,
-                  {r.run_id: r.coords for r in runs})
-    for r in runs:
-        g, s = r.coords["gamma"], r.coords["seed"]
-        if (g, s) != MISSING:
-            assert st.write_run(path, r.run_id, fake_run(r.params, g, s)) == "written"
-    return path
+    return synthetic_store(tmp_path_factory.mktemp("an") / "sweep.zarr",
+                           {"base": {"L": L, "shakes": K},
+                            "axes": {"gamma": list(GAMMAS), "seeds": len(K0)},
+                            "snapshots": {"at": list(SNAP_K)}},
+                           lambda r: fake_run(r.params, r.coords["gamma"], r.coords["seed"]),
+                           skip=[MISSING])
 
 
 @pytest.fixture(scope="module")

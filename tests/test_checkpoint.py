@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import cli_run, tiheap_cli
 
 from tiheap.callbacks import Callback
 from tiheap.errors import SimulationGuardError
@@ -32,17 +33,12 @@ def env() -> dict:
     return dict(os.environ, PYTHONPATH=str(ROOT))
 
 
-def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run(tiheap_cmd(*args), capture_output=True, text=True, env=env(),
-                          timeout=timeout)
+run = tiheap_cli  # python -m tiheap ARGS in a fresh process (conftest)
 
 
 @pytest.fixture(scope="module")
 def reference_run(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("ref") / "run"
-    r = run(*RUN, "--out", str(out))
-    assert r.returncode == 0, r.stderr
-    return out
+    return cli_run(tmp_path_factory, "ref", *RUN)
 
 
 def current_k(out: Path) -> int:

@@ -4,33 +4,22 @@ code 2 (never a traceback), and a read failure is reported as one."""
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
 import pytest
+from conftest import cli_run, tiheap_cli
 
-ROOT = Path(__file__).resolve().parents[1]
 RUN = ["--L", "8", "--shakes", "4", "--gamma", "7", "--seed", "3", "--checkpoint-every", "2",
        "--movie", "none", "--quiet"]
-
-
-def tiheap(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "tiheap", *args], capture_output=True,
-                          text=True, env=env, timeout=timeout)
 
 
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory) -> Path:
     """A finished L = 8 run of 4 shakes with checkpoints at 2 and 4."""
-    out = tmp_path_factory.mktemp("hardening") / "run"
-    r = tiheap(*RUN, "--out", str(out))
-    assert r.returncode == 0, r.stderr
-    return out
+    return cli_run(tmp_path_factory, "hardening", *RUN)
 
 
 @pytest.fixture
@@ -64,7 +53,7 @@ def snapshot(d: Path) -> dict[str, bytes]:
 ], ids=["gamma", "seed", "model-option", "grain-diameter", "frame-every", "movie"])
 def test_resume_refuses_a_flag_that_would_change_the_run(run_dir, flags, name):
     before = snapshot(run_dir)
-    line = one_line_error(tiheap("run", "--resume", str(run_dir), *flags))
+    line = one_line_error(tiheap_cli("run", "--resume", str(run_dir), *flags))
     assert name in line and "resume" in line, line
     assert snapshot(run_dir) == before  # refused before anything was touched
 
@@ -72,9 +61,9 @@ def test_resume_refuses_a_flag_that_would_change_the_run(run_dir, flags, name):
 def test_resume_refuses_a_config_and_an_out_that_differ(run_dir, tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text("gamma = 9.5\nL = 8\n")  # L agrees, gamma does not
-    line = one_line_error(tiheap("run", "--resume", str(run_dir), "--config", str(cfg)))
+    line = one_line_error(tiheap_cli("run", "--resume", str(run_dir), "--config", str(cfg)))
     assert "gamma" in line and "9.5" in line and " L " not in line, line
-    line = one_line_error(tiheap("run", "--resume", str(run_dir),
+    line = one_line_error(tiheap_cli("run", "--resume", str(run_dir),
                                  "--out", str(tmp_path / "elsewhere")))
     assert "out" in line, line
     assert not (tmp_path / "elsewhere").exists()
@@ -83,7 +72,7 @@ def test_resume_refuses_a_config_and_an_out_that_differ(run_dir, tmp_path):
 def test_resume_applies_and_records_the_flags_that_can_change(run_dir):
     """shakes, threads, checkpoint interval and quiet are applied; flags that
     repeat the run's own values (gamma, L, its own params.toml) are accepted."""
-    r = tiheap("run", "--resume", str(run_dir), "--shakes", "6", "--threads", "1",
+    r = tiheap_cli("run", "--resume", str(run_dir), "--shakes", "6", "--threads", "1",
                "--checkpoint-every", "3", "--quiet", "--gamma", "7", "--L", "8",
                "--config", str(run_dir / "params.toml"))
     assert r.returncode == 0, r.stderr
@@ -113,7 +102,7 @@ def test_resume_with_a_series_of_another_mass_is_one_line(run_dir):
     """The checkpoint's density and the series' initial layer disagree
     (simulation.restore): a user error, not a ValueError traceback."""
     _set_cell(run_dir / "series.csv", 1, "mass", "12345.5")
-    line = one_line_error(tiheap("resume", str(run_dir), "--shakes", "6"))
+    line = one_line_error(tiheap_cli("resume", str(run_dir), "--shakes", "6"))
     assert "mass" in line, line
 
 
@@ -123,7 +112,7 @@ def test_resume_with_a_damaged_row_names_the_file_and_line(run_dir, name, column
     before = snapshot(run_dir)
     _set_cell(run_dir / name, 3, column, "x7")  # lines[3]: line 4, the row of shake 2
     damaged = snapshot(run_dir)
-    line = one_line_error(tiheap("resume", str(run_dir), "--shakes", "6"))
+    line = one_line_error(tiheap_cli("resume", str(run_dir), "--shakes", "6"))
     assert f"{name} line 4: {column} is 'x7'" in line, line
     assert snapshot(run_dir) == damaged != before  # refused before anything was written
 
@@ -133,5 +122,5 @@ def test_a_read_failure_is_not_called_a_write_failure(run_dir):
     root too) is reported as a read failure."""
     (run_dir / "series.csv").unlink()
     (run_dir / "series.csv").mkdir()
-    line = one_line_error(tiheap("resume", str(run_dir), "--shakes", "6"))
+    line = one_line_error(tiheap_cli("resume", str(run_dir), "--shakes", "6"))
     assert "cannot read" in line and "series.csv" in line and "write" not in line, line

@@ -14,7 +14,16 @@ import numpy as np
 import pytest
 import reference as ref
 import taichi as ti
-from conftest import SCHEDULES, put, scatter_all, set_replica, small_params
+from conftest import (
+    SCHEDULES,
+    assert_same_fields,
+    put,
+    reference_fields,
+    scatter_all,
+    set_replica,
+    small_params,
+    state_fields,
+)
 
 from tiheap import cli
 from tiheap.errors import ParameterError, UserError
@@ -174,24 +183,6 @@ def test_scatter_nearest_bitwise(pooled_state):
         assert ref.scatter_site(row1, 1, j, int(pend[1, j]), rmax[1, j], K) == 0
 
 
-def _fields(s):
-    nq = s.nq.to_numpy()[0] + s.inc0.to_numpy()[0] + s.inc1.to_numpy()[0]
-    return {"nq": nq, "h": s.h.to_numpy()[0].view(np.uint32),
-            "u": s.u.to_numpy()[0].view(np.uint32), "flying": s.flying.to_numpy()[0] != 0,
-            "nbounce": s.nbounce.to_numpy()[0]}
-
-
-def _ref(layer):
-    return {"nq": layer.nq, "h": layer.h.view(np.uint32), "u": layer.u.view(np.uint32),
-            "flying": layer.flying, "nbounce": layer.nbounce}
-
-
-def _same(got, want, where):
-    for name in want:
-        bad = np.argwhere(np.asarray(got[name]) != np.asarray(want[name]))
-        assert bad.size == 0, f"{where}: {name} differs at {len(bad)} sites, first {bad[0]}"
-
-
 def f32_bits(x) -> int:
     return int(np.float32(x).view(np.uint32))
 
@@ -212,7 +203,7 @@ def test_flight_trajectory_bitwise(kw, schedule, pooled_state):
     nq0 = layer.nq.copy()
     flight.launch(s, k, p.xi, p.n0sq, p.n1sq)
     layer.launch(k)
-    _same(_fields(s), _ref(layer), "after launch")
+    assert_same_fields(state_fields(s), reference_fields(layer), "after launch")
     if not p.launch_hops:  # the launch moved nothing and counted no bounce
         np.testing.assert_array_equal(layer.nq, nq0)
         assert layer.stats.bounces == layer.stats.hops == 0 and layer.flying.any()
@@ -226,8 +217,8 @@ def test_flight_trajectory_bitwise(kw, schedule, pooled_state):
                 layer.step(step, k)
                 ended = step + 1
             step += 1
-        _same(_fields(s), _ref(layer), f"after step {step}")
-        assert _fields(s)["nq"].sum() == nq0.sum()
+        assert_same_fields(state_fields(s), reference_fields(layer), f"after step {step}")
+        assert state_fields(s)["nq"].sum() == nq0.sum()
     st = layer.stats
     assert s.steps_needed[0] == ended
     assert int(s.row_bounces.to_numpy()[0].sum()) == st.bounces
