@@ -393,6 +393,9 @@ class CensoredChange:
         return f"gamma_c = {self.gamma_c:.4g}{ci}: {' and '.join(self.changed)} rise above it"
 
 
+# The signature and the set-up of predictability.onset_change on purpose (the
+# duplicates tool pairs the two): this is that statistic with the runs that never
+# grew censored, and callers switch between them by name, with the same arguments.
 def onset_censored_change(
     gammas: ArrayLike,
     k0_by_gamma: Sequence[Sequence[float | None]],

@@ -264,6 +264,8 @@ def _choose(bic: dict[str, float], margin: float) -> str:
     return "line" if bic["line"] < bic["constant"] - margin else "constant"
 
 
+# censored.onset_censored_change takes the same arguments and starts the same way
+# on purpose (the duplicates tool pairs the two): it is this with censored onsets.
 def onset_change(
     gammas: ArrayLike,
     k0_by_gamma: Sequence[Sequence[float | None]],

@@ -45,6 +45,8 @@ from typing import Any
 
 import numpy as np
 
+# (The duplicates tool pairs this import list and the constants below with
+# tests/test_calibrate.py's imports by their shape alone: other names, no shared code.)
 from ..analysis import (
     ensemble_fit,
     gamma_trends,
