@@ -519,25 +519,32 @@ def test_batched_sweep_records_the_batch(tmp_path: Path, client) -> None:
         np.testing.assert_array_equal(got["snapshots"][-1].sum(), np.float32(want[-1].mass))
 
 
-def test_auto_batches_after_the_first_task_are_cut_at_its_measured_speed(
-        tmp_path: Path, client, monkeypatch) -> None:
-    """#19 item 7: the prior cost of a site-shake (here absurdly slow, so that it
-    cuts every run into a task of its own) sizes only the first task per worker
-    slot; the rest are cut at the speed the first finished task measured on
-    the workers, which puts them back into batches (before: 8 tasks of 1)."""
-    from tiheap.sweep import plan
+def test_tasks_report_what_the_cost_model_learns_and_the_cost_log_keeps_it(
+        tmp_path: Path, client) -> None:
+    """#27: every finished task reports its runs' flight steps and sweeps per
+    shake and its wall time per shake (the store's own series say the same),
+    the plan cuts "auto" work into pieces of one size, and the cost log holds
+    one line per finished task, ETAs, and an end line."""
+    import json
 
-    monkeypatch.setattr(plan._progress, "SITE_SHAKE_S", 1000.0)
-    monkeypatch.setattr(plan, "BATCH_BUDGET_S", 1e4)
-    spec = small_spec(tmp_path, "measured", axes="gamma = [6.0, 9.0]\nseeds = 4")
-    res = run_sweep(spec, scheduler=client, progress=False)
+    spec = small_spec(tmp_path, "measured", shakes=4, axes="gamma = [6.0, 9.0]\nseeds = 4")
+    log = tmp_path / "cost.jsonl"
+    res = run_sweep(spec, scheduler=client, progress="lines", report_every=3600,
+                    cost_log=log)
     assert res.ok and len(res.done) == 8
-    batches = sorted(s["batch"] for s in res.summaries.values())
-    # 2 slots: the first 2 tasks are cut at the prior (1 run each); a slot that frees
-    # before a measurement has arrived gets one more prior-cut run (timing-dependent,
-    # seen under xdist: 4 alone); once a task has reported, the rest are batched.
-    alone = batches.count(1)
-    assert 2 <= alone < 8 and min(batches[alone:]) >= 2, batches
+    sizes = {s["batch"] for s in res.summaries.values()}
+    assert len(sizes) == 1, sizes  # equal pieces: each worker compiles one shape
+    for run_id, summary in res.summaries.items():
+        got = st.read_run(res.store, run_id, snapshots=False)["series"]
+        assert summary["cost"]["steps"] == list(got["flight_steps"][1:])
+        assert summary["cost"]["sweeps"] == list(got["sweeps"][1:])
+        assert len(summary["cost"]["shake_wall"]) == 4
+        assert all(w > 0 for w in summary["cost"]["shake_wall"])
+    lines = [json.loads(x) for x in log.read_text().splitlines()]
+    tasks = [x for x in lines if x["event"] == "task"]
+    assert sum(len(t["runs"]) for t in tasks) == 8
+    assert {len(r["steps"]) for t in tasks for r in t["runs"]} == {4}
+    assert lines[-1]["event"] == "end" and all(x["t"] >= 0 for x in lines)
 
 
 def test_auto_batching_says_once_when_the_worker_count_cannot_be_read() -> None:

@@ -1,7 +1,8 @@
 """What a sweep's driver shows (tiheap.progress.SweepProgress), how tasks
 report their progress (progress.TaskReporter), how it reads --scheduler
-(cluster.client_kwargs) and how "auto" batches are bounded in time
-(plan.bound_batches). Mostly no Dask cluster, no Taichi: a fake clock, a
+(cluster.client_kwargs). How "auto" batches are cut and the ETA is made
+is tests/test_sweep_plan.py's; the cost model is tests/test_cost_model.py's.
+Mostly no Dask cluster, no Taichi: a fake clock, a
 fake worker and a text stream; one test runs a small sweep on an embedded
 LocalCluster to see the reports arrive while tasks run. The lines of a real
 sweep without a terminal are checked in tests/test_cluster.py."""
@@ -15,10 +16,7 @@ import pytest
 
 from tiheap import progress as pg
 from tiheap.errors import UserError
-from tiheap.params import Params
 from tiheap.sweep.cluster import client_kwargs
-from tiheap.sweep.plan import bound_batches
-from tiheap.sweep.spec import RunSpec
 
 
 class Clock:
@@ -45,6 +43,11 @@ def test_lines_one_per_run_and_a_periodic_status() -> None:
     # Nothing finished: 35 s at the prior speed would be all of a's 20
     # run-shakes, but a running task is credited at most 95% of its work.
     assert line == "tiheap sweep: 1/5 runs, 0.543 run-shakes/s, about 39 s left (1 task running)"
+    # With the driver's cost model (`follow`): its ETA, and the workers busy and idle.
+    p.follow(lambda: 125.0, slots=2)
+    assert p.status() == ("tiheap sweep: 1/5 runs, 0.543 run-shakes/s, about 2 min 05 s left "
+                          "(workers: 1 busy, 1 idle)")
+    p.follow(None, slots=0)
     p.task_done("a")
     p.run_done("r1", 10, 3.0)
     p.run_done("r2", 10, 3.0)
@@ -259,45 +262,3 @@ def test_client_kwargs_one_rule(tmp_path: Path) -> None:
     for bad in ("missing.json", "node7", "", str(tmp_path)):
         with pytest.raises(UserError, match="neither an address"):
             client_kwargs(bad)
-
-
-def _runs(n: int, L: int, shakes: int) -> list[RunSpec]:
-    return [RunSpec(f"r{i}", Params(L=L, shakes=shakes, seed=i), {"seed": i})
-            for i in range(n)]
-
-
-def test_bound_batches_cuts_long_batches_only() -> None:
-    # 64 runs of L = 128, 200 shakes: ~16 s each by the estimate.
-    per_run = 200 * 128 * 128 * pg.SITE_SHAKE_S
-    runs = _runs(64, 128, 200)
-    tasks = bound_batches([runs[:40], runs[40:63], runs[63:]], budget_s=180)
-    assert [len(t) for t in tasks] == [10, 10, 10, 10, 8, 7, 8, 1]  # at most 10 (164 s)
-    assert all(len(t) * per_run <= 180 for t in tasks)
-    assert [r.run_id for t in tasks for r in t] == [r.run_id for r in runs]
-    # Two threads per task: twice the runs per task; short batches are kept whole.
-    assert [len(t) for t in bound_batches([runs], 180, threads=2)] == [16, 16, 16, 16]
-    small = _runs(30, 16, 10)
-    assert bound_batches([small], 180) == [small]
-
-
-def test_bound_batches_at_a_measured_speed_and_what_a_task_measured() -> None:
-    """After the first task, batches are cut at the speed it measured (with
-    its threads, so not divided again), not at the prior SITE_SHAKE_S."""
-    from tiheap.sweep.plan import measured_cost
-
-    runs = _runs(64, 128, 200)
-    # Measured 4x faster than the prior: 4x the runs per task.
-    fast = pg.SITE_SHAKE_S / 4
-    assert [len(t) for t in bound_batches([runs], 180, threads=2, site_shake_s=fast)] == \
-        [32, 32]
-    assert [len(t) for t in bound_batches([runs], 180, site_shake_s=pg.SITE_SHAKE_S)] == \
-        [len(t) for t in bound_batches([runs], 180)]
-    group = _runs(3, 16, 10)
-    work = 3 * 10 * 16 * 16
-    outs = [{"status": "written", "wall_s": w} for w in (1.0, 2.0, 3.0)]  # since task start
-    assert measured_cost(group, outs) == 3.0 / work
-    outs[0] = {"status": "exists", "wall_s": 0.0}  # not simulated: not work
-    assert measured_cost(group, outs) == 3.0 / (work * 2 / 3)
-    assert measured_cost(group, [{"status": "exists", "wall_s": 0.0}] * 3) is None
-    assert measured_cost(group, outs[:2] + [{"run_id": "r2", "error": "x"}]) is None
-    assert measured_cost(group, [o | {"batch_error": "x"} for o in outs]) is None

@@ -3,9 +3,13 @@
 `ProgressBar` is the callback of a single run (tqdm, on a terminal only).
 
 `SweepProgress` follows a sweep across all its tasks, in run-shakes (one run
-advanced by one shake): a tqdm bar with an ETA on a terminal ("bar"), or,
-for cluster logs and pipes ("lines"), one line per completed run and every
-`every` seconds a status line ``x/y runs, z run-shakes/s``. The tasks' Dask
+advanced by one shake): a tqdm bar on a terminal ("bar"), or, for cluster
+logs and pipes ("lines"), one line per completed run and every `every`
+seconds a status line ``x/y runs, z run-shakes/s, about T left (workers: b
+busy, i idle)``. The time left is the cost model's (the driver hands it
+over with `follow`: the plan's ETA from the estimated cost of what is held
+and of what runs), not the rate of run-shakes so far, which a sweep's
+costlier gammas make wrong. The tasks' Dask
 events (`tiheap.progress.telemetry`) arrive through `SweepProgress.event`;
 the counting and the estimate are `tiheap.progress.cost.SweepWork`'s.
 """
@@ -73,6 +77,8 @@ def _duration(s: float) -> str:
     s = max(0.0, s)
     if s < 90:
         return f"{s:.0f} s"
+    if s < 600:
+        return f"{int(s // 60)} min {int(s % 60):02d} s"
     if s < 5400:
         return f"{s / 60:.0f} min"
     return f"{s / 3600:.1f} h"
@@ -105,6 +111,35 @@ class SweepProgress(SweepWork):
         self._last_line = self.t0
         self._last_draw = -float("inf")
         self._bar = None  # drawn from the first tick, once the tasks are known
+        self._eta: Callable[[], float] | None = None
+        self.slots = 0
+
+    def follow(self, eta: Callable[[], float] | None, slots: int) -> None:
+        """Show `eta()` (seconds left, from the cost model) as the time left, and
+        the workers busy and idle of `slots` (None, 0: the rate and the tasks
+        running, as without a driver's model)."""
+        self._eta, self.slots = eta, int(slots)
+
+    def seconds_left(self) -> float | None:
+        """The time left: the cost model's where `follow` gave one, else the
+        run-shakes left at the rate so far (None before any is done)."""
+        if self._eta is not None:
+            try:
+                return max(0.0, float(self._eta()))
+            except Exception:  # noqa: BLE001 - a progress line is never worth failing a sweep
+                return None
+        done = self.estimate()
+        rate = self.rate(done)
+        left = self.work_total - done
+        return left / rate if left > 0 and rate > 0 else None
+
+    def workers(self) -> str:
+        """``workers: b busy, i idle`` (with `follow`), else ``n tasks running``."""
+        running = self.running()
+        if self.slots:
+            busy = min(running, self.slots)
+            return f"workers: {busy} busy, {self.slots - busy} idle"
+        return f"{running} task{'s' if running != 1 else ''} running" if running else ""
 
     @property
     def stream(self) -> Any:
@@ -123,10 +158,17 @@ class SweepProgress(SweepWork):
             self._bar = tqdm(total=self.work_total, initial=self.work_before,
                              unit=" run-shakes", desc="sweep", dynamic_ncols=True,
                              file=self.stream, smoothing=0.05)
+            if self._eta is not None:  # the model's time left, not tqdm's rate
+                self._bar.bar_format = "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]"
         self._bar.update(int(self.estimate()) - self._bar.n)
-        post = f"{self.runs_complete}/{self.runs_total}"
-        self._bar.set_postfix_str(f"runs {post}" + (
-            f", {self.runs_failed} failed" if self.runs_failed else ""))
+        post = f"runs {self.runs_complete}/{self.runs_total}"
+        if self.runs_failed:
+            post += f", {self.runs_failed} failed"
+        left = self.seconds_left() if self.runs_complete < self.runs_total else None
+        if self._eta is not None and left is not None:
+            post = f"about {_duration(left)} left, {post}"
+        workers = self.workers()
+        self._bar.set_postfix_str(post + (f", {workers}" if workers else ""))
 
     def event(self, msg: dict[str, Any]) -> None:
         """A task's Dask event: a progress report (``done``) or its start."""
@@ -155,19 +197,20 @@ class SweepProgress(SweepWork):
 
     # ---- numbers --------------------------------------------------------
     def status(self) -> str:
-        """``x/y runs, z run-shakes/s, about T left (n tasks running)``."""
+        """``x/y runs, z run-shakes/s, about T left (workers: b busy, i idle)``."""
         done = self.estimate()
         rate = self.rate(done)
         text = f"tiheap sweep: {self.runs_complete}/{self.runs_total} runs"
         if self.runs_failed:
             text += f" ({self.runs_failed} failed)"
         text += f", {rate:.3g} run-shakes/s"
-        left = self.work_total - done
-        if left > 0 and rate > 0:
-            text += f", about {_duration(left / rate)} left"
-        running = self.running()
-        if running:
-            text += f" ({running} task{'s' if running != 1 else ''} running)"
+        if self.runs_complete + self.runs_failed < self.runs_total:
+            left = self.seconds_left()
+            if left is not None and (left > 0 or self._eta is not None):
+                text += f", about {_duration(left)} left"
+        workers = self.workers()
+        if workers:
+            text += f" ({workers})"
         return text
 
     # ---- drawing --------------------------------------------------------

@@ -1,10 +1,9 @@
-"""The cost model of a sweep: what a site-shake costs, and how much is done.
+"""How much of a sweep is done, in run-shakes; the cost of a run is `model`'s.
 
-`SITE_SHAKE_S` is the prior cost of one lattice site advanced by one shake,
-which the sweep uses before anything is measured: for the progress of tasks
-that have not reported yet, and for the size of the first batches, one per
-worker slot (`tiheap.sweep.plan.BATCH_BUDGET_S`; the later ones are cut at
-the speed the first finished task measured).
+`SITE_SHAKE_S` is a rough cost of one lattice site advanced by one shake,
+used only for the bar's count of tasks that started and have not reported
+yet; the ETA and the sizes of the tasks come from the cost model
+(`tiheap.progress.model.CostModel`), which knows gamma, nbar, L and K.
 
 `SweepWork` counts a sweep's work in run-shakes (one run advanced by one
 shake): the tasks in flight (`TaskWork`), the work of the tasks that ended
@@ -27,11 +26,10 @@ from dataclasses import dataclass
 
 __all__ = ["SITE_SHAKE_S", "SweepWork", "TaskWork"]
 
-#: Seconds per lattice site and shake of one replica on one CPU thread: the
-#: prior of the sweep's estimates (progress of running tasks, the first batch
-#: sizes; plan.BATCH_BUDGET_S). Measured 3.3-5.6 us at L = 64 and 128, gamma 6-14,
-#: on the 2-core development machine while another job ran; the slow end is
-#: taken, so estimated batches err on the short side.
+#: Seconds per lattice site and shake of one replica on one CPU thread, for
+#: the bar's count of a task that has not reported yet. Measured 3.3-5.6 us
+#: at L = 64 and 128, gamma 6-14, on the 2-core development machine while
+#: another job ran; the slow end is taken.
 SITE_SHAKE_S = 5e-6
 
 
@@ -132,3 +130,14 @@ class SweepWork:
     def running(self) -> int:
         with self._lock:
             return sum(t.started is not None for t in self._tasks.values())
+
+    def task_state(self, key: str) -> tuple[float | None, float]:
+        """(seconds since task `key` started, or None if it has not; the
+        fraction of its run-shakes it last reported done)."""
+        now = self.clock()
+        with self._lock:
+            task = self._tasks.get(key)
+            if task is None or task.started is None:
+                return None, 0.0
+            done = task.reported or 0
+            return now - task.started, done / task.work if task.work else 0.0

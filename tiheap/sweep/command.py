@@ -35,6 +35,16 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return value
+
+
 def configure_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the sweep arguments to a parser (used by the CLI and by `main`)."""
     p.add_argument("spec", type=Path, metavar="SWEEP.toml",
@@ -53,6 +63,11 @@ def configure_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--verify", action="store_true",
                    help="before skipping a run already in the store, check the checksums of "
                    "all its arrays (default: a cheap check of its arrays and sizes)")
+    p.add_argument("--status-every", type=_positive_float, default=30.0, metavar="S",
+                   help="seconds between two status lines when not on a terminal")
+    p.add_argument("--cost-log", type=Path, default=None, metavar="FILE",
+                   help="write what the cost model learns from each finished task, and "
+                   "its ETA every 2 s, to FILE (JSON lines)")
     p.add_argument("--no-progress", dest="progress", action="store_false",
                    help="no progress output (default: a bar on a terminal, otherwise one "
                    "line per completed run and a status line every 30 s)")
@@ -76,7 +91,8 @@ def sweep_command(args: argparse.Namespace) -> int:
     try:
         result = run_sweep(args.spec, store=args.store, workers=args.workers,
                            scheduler=args.scheduler, progress=progress,
-                           retries=args.retries, verify=args.verify)
+                           retries=args.retries, verify=args.verify,
+                           report_every=args.status_every, cost_log=args.cost_log)
     except UserError as e:
         print(f"tiheap: error: {e}", file=sys.stderr)
         return 2

@@ -1,121 +1,288 @@
-"""Which tasks a sweep submits, and when: batches sized from the cost of a site-shake.
+"""Which tasks a sweep submits, and when: pieces cut by estimated cost, costliest first.
 
-The runs to do are grouped into tasks (`grouping.group_runs`: batches of
-compatible small runs). With batch = "auto" on the CPU a task is also cut to
-about `BATCH_BUDGET_S` seconds of work, so that a kill loses little, in two
-waves (`BatchPlan`): the first task per worker slot is cut at the prior cost
-of a site-shake (`tiheap.progress.SITE_SHAKE_S` / threads, measured once on
-the development machine), and the rest are held back and cut once one task
-has finished, at the speed it measured on the workers (`measured_cost`).
-Pure bookkeeping over `RunSpec` lists: no Dask, no store.
+Every run has an estimated cost (`tiheap.progress.CostModel`: it grows with
+gamma, nbar, L, K and the avalanche's sweeps), which starts at the prior and
+is refitted from every task that finishes. With batch = "auto" on the CPU
+the runs of each group of compatible runs (`grouping`: those that may share
+a `Batch`) are cut into pieces of about equal estimated cost, about
+`PIECES_PER_SLOT` per worker slot and none over `TASK_BUDGET_S` (a kill
+loses little), with the same number of replicas in each piece of a group
+(a new lattice shape costs each worker a compilation). The driver submits
+one piece per free slot, the costliest first (longest-processing-time
+order), and holds the rest; each time a task finishes, the model is refitted
+and the held runs are cut again at it, into at least as many pieces as there
+are free slots. A task that runs over its estimate is never given more work:
+held work goes only to free slots.
+
+Without "auto" (an explicit batch size, or a GPU arch) the tasks are
+`grouping.group_runs`', all submitted at once, costliest first.
+
+The same model gives the ETA (`BatchPlan.eta`): the running tasks' remaining
+estimated time, corrected by their reported progress, then the held pieces
+placed costliest first on the slot that frees first. Pure bookkeeping over
+`RunSpec` lists: no Dask, no store.
 """
 
 from __future__ import annotations
 
+import heapq
+import math
+import sys
+import types
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
-from .. import progress as _progress
-from .grouping import group_runs
+from ..batch import batch_key
+from ..progress.model import CostModel, TaskMeasurement, measurement_of
+from .grouping import AUTO_BATCH_MAX_L, AUTO_BATCH_MAX_R, group_runs, max_batch
 from .spec import RunSpec
 
-#: batch = "auto" cuts a batch whose estimated work (runs x shakes x L^2 x
-#: the cost of a site-shake) is above this many seconds into nearly equal
-#: smaller ones: a killed worker or driver loses at most about this much work
-#: per worker (on the CPU; GPU tasks are not cut). Batching still pays at a
-#: few runs per task. The cost is the one the first finished task measured on
-#: the workers (its wall time, compile included, over its site-shakes): the
-#: driver submits one task per worker slot, cut at the prior
-#: progress.SITE_SHAKE_S / threads, and cuts the rest once one has finished.
-#: Read when a `BatchPlan` is made: set it here (``tiheap.sweep.plan``).
-BATCH_BUDGET_S = 180.0
+__all__ = ["PIECES_PER_SLOT", "TASK_BUDGET_S", "BatchPlan", "Running", "cut_by_cost",
+           "measurement"]
+
+#: "auto" cuts the work into about this many pieces per worker slot: enough
+#: that the last wave is short, few enough that a task's start and a batch's
+#: savings still count.
+PIECES_PER_SLOT = 4
+#: "auto" on the CPU: no piece is estimated at more than this many seconds,
+#: so that a killed worker or driver loses at most about this much per worker.
+TASK_BUDGET_S = 180.0
 
 
-def bound_batches(tasks: list[list[RunSpec]], budget_s: float, threads: int = 1,
-                  site_shake_s: float | None = None) -> list[list[RunSpec]]:
-    """Cut every task whose estimated work is above `budget_s` seconds into
-    nearly equal tasks that are not (a single run is never cut).
-
-    The estimate is runs x shakes x L^2 x `site_shake_s`, the seconds per
-    site-shake a task measured (with its threads); before any measurement
-    (None) the prior `progress.SITE_SHAKE_S` / threads, a CPU figure. Order
-    is kept.
-    """
-    if site_shake_s is None:
-        site_shake_s = _progress.SITE_SHAKE_S / max(1, threads)
-    out: list[list[RunSpec]] = []
-    for group in tasks:
-        p = group[0].params
-        per_run = p.shakes * p.L * p.L * site_shake_s
-        size = max(1, int(budget_s // per_run)) if per_run > 0 else len(group)
-        n = -(-len(group) // size)
-        bounds = [round(i * len(group) / n) for i in range(n + 1)]
-        out.extend(group[a:b] for a, b in zip(bounds, bounds[1:], strict=False))
-    return out
+#: Names that are gone, and what to use instead: reading or setting one here
+#: or in `runner` is an AttributeError saying so (#28: setting
+#: runner.BATCH_BUDGET_S used to change nothing, silently).
+REMOVED = {
+    "BATCH_BUDGET_S": "tiheap.sweep.plan.TASK_BUDGET_S (the most estimated seconds of a "
+                      "task with \"auto\" batching on the CPU)",
+    "bound_batches": "tiheap.sweep.plan.BatchPlan (tasks cut by estimated cost)",
+    "measured_cost": "tiheap.sweep.plan.measurement and tiheap.progress.CostModel",
+}
 
 
-def measured_cost(group: list[RunSpec], outcomes: list[dict[str, Any]]) -> float | None:
-    """Seconds per site-shake of one finished task: its wall time (the last
-    run's `wall_s`, counted from the task's start) over the site-shakes it
-    simulated; None when nothing ran or the task failed (a batch that failed
-    ran its runs again alone, which says nothing of a batch's speed)."""
-    if any("error" in o or "batch_error" in o for o in outcomes):
+class GuardedModule(types.ModuleType):
+    """A module whose `REMOVED` names raise AttributeError on reading and on
+    setting, naming what replaces them."""
+
+    def __getattr__(self, name: str) -> Any:
+        removed = self.__dict__.get("REMOVED", {})
+        if name in removed:
+            raise AttributeError(f"{self.__name__}.{name} was removed; use {removed[name]}")
+        raise AttributeError(f"module {self.__name__!r} has no attribute {name!r}")
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        removed = self.__dict__.get("REMOVED", {})
+        if name in removed:
+            raise AttributeError(f"{self.__name__}.{name} was removed, so setting it would "
+                                 f"change nothing; use {removed[name]}")
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = GuardedModule
+
+
+def cut_by_cost(runs: Sequence[RunSpec], pieces: int, size: int,
+                cost: dict[str, float]) -> list[list[RunSpec]]:
+    """`runs` (one group of compatible runs) in `pieces` pieces of at most
+    `size` runs, of about equal cost: runs costliest first, each into the
+    cheapest piece that has room. Pieces come costliest first; a piece keeps
+    its runs in the sweep's order."""
+    pieces = max(1, min(pieces, len(runs)))
+    size = max(size, -(-len(runs) // pieces))
+    order = {r.run_id: i for i, r in enumerate(runs)}
+    bins: list[list[RunSpec]] = [[] for _ in range(pieces)]
+    load = [0.0] * pieces
+    for run in sorted(runs, key=lambda r: (-cost[r.run_id], order[r.run_id])):
+        i = min((i for i in range(pieces) if len(bins[i]) < size), key=lambda i: load[i])
+        bins[i].append(run)
+        load[i] += cost[run.run_id]
+    done = [(sorted(b, key=lambda r: order[r.run_id]), c)
+            for b, c in zip(bins, load, strict=True) if b]
+    done.sort(key=lambda bc: -bc[1])
+    return [b for b, _ in done]
+
+
+def measurement(group: Sequence[RunSpec], outcomes: Sequence[dict[str, Any]] | None
+                ) -> TaskMeasurement | None:
+    """What a finished task measured, for the cost model; None when it failed
+    or ran nothing (a batch that failed ran its runs again alone, which says
+    nothing of a batch's cost)."""
+    if not outcomes or any("error" in o or "batch_error" in o for o in outcomes):
         return None
-    work = sum(r.params.shakes * r.params.L ** 2
-               for r, o in zip(group, outcomes, strict=True) if o.get("status") != "exists")
-    wall = max((float(o.get("wall_s", 0.0)) for o in outcomes), default=0.0)
-    return wall / work if work > 0 and wall > 0 else None
+    ran = [(r, o) for r, o in zip(group, outcomes, strict=True)
+           if o.get("status") != "exists" and "cost" in o]
+    if not ran:
+        return None
+    first = ran[0][1]["cost"]
+    runs = tuple(measurement_of(r.params, o["cost"]["steps"], o["cost"]["sweeps"])
+                 for r, o in ran)
+    wall = max(float(o.get("wall_s", 0.0)) for _, o in ran)
+    return TaskMeasurement(runs, tuple(first["shake_wall"]), wall, bool(first["compiled"]))
+
+
+@dataclass
+class Running:
+    """A task in flight, as the ETA sees it: its runs, the seconds since it
+    started (None: queued, not started) and the fraction of its run-shakes it
+    reported done."""
+
+    group: list[RunSpec]
+    elapsed: float | None = None
+    fraction: float = 0.0
 
 
 class BatchPlan:
     """The tasks of the runs `todo`: `first` to submit now, the rest on `after`.
 
-    `batch` and `arch` as in the spec's [run]; `slots`: how many tasks the
-    cluster runs at once. Without "auto" batching on the CPU every task is in
-    `first`. With it, `first` holds one piece per slot cut at the prior cost,
-    and the other pieces are held until a task of the first wave finishes
-    (`after`).
+    `batch`, `arch` and `threads` as in the spec's [run]; `slots`: how many
+    tasks the cluster runs at once; `model`: the cost model (default: the
+    prior for `threads`); `budget_s`: the most estimated seconds of a piece
+    (default `TASK_BUDGET_S`).
     """
 
     def __init__(self, todo: list[RunSpec], batch: int | str, arch: str | None,
-                 threads: int | None, slots: int, budget_s: float | None = None) -> None:
-        self.threads = threads or 1
-        self.budget_s = BATCH_BUDGET_S if budget_s is None else budget_s
-        tasks = group_runs(todo, batch, slots, arch=arch)
-        #: (index of the group it was cut from, runs): cut again when measured.
-        self.held: list[tuple[int, list[RunSpec]]] = []
-        if batch == "auto" and arch == "cpu":
-            pieces = [(i, g) for i, group in enumerate(tasks)
-                      for g in bound_batches([group], self.budget_s, self.threads)]
-            tasks, self.held = [g for _, g in pieces[:slots]], pieces[slots:]
-        self.first: list[list[RunSpec]] = tasks
+                 threads: int | None, slots: int, budget_s: float | None = None,
+                 model: CostModel | None = None) -> None:
+        self.model = model if model is not None else CostModel.prior(threads)
+        self.slots = max(1, int(slots))
+        self.budget_s = TASK_BUDGET_S if budget_s is None else float(budget_s)
+        self.auto = batch == "auto" and arch == "cpu"
+        self.arch = arch
+        #: Tasks started per lattice shape (L, R): the first `slots` compile.
+        self._shape_tasks: dict[tuple[int, int], int] = {}
+        #: Estimated seconds of each task submitted, by the id of its first run.
+        self.estimates: dict[str, float] = {}
+        #: What the task `after` was last told of measured (None: nothing).
+        self.last_measurement: TaskMeasurement | None = None
+        if self.auto:
+            self._groups: dict[tuple, list[RunSpec]] = {}
+            for run in todo:
+                self._groups.setdefault(batch_key(run.params), []).append(run)
+            self._size = self._sizes()
+            self.held: list[list[RunSpec]] = self._cut()
+            self.first = self.take(self.slots)
+        else:
+            tasks = group_runs(todo, batch, self.slots, arch=arch)
+            self.held = []
+            self.first = sorted(tasks, key=lambda t: -self.piece_cost(t))
+            for t in self.first:
+                self._note_submitted(t)
         #: How many tasks the plan holds at the start (the held ones may be cut
-        #: into more or fewer once measured).
+        #: into more or fewer as the model learns).
         self.n_tasks = len(self.first) + len(self.held)
 
-    def after(self, group: list[RunSpec], outcomes: list[dict[str, Any]] | None,
-              idle: bool) -> list[list[RunSpec]]:
-        """The tasks to submit now that the task of `group` has finished.
+    # ---- estimates --------------------------------------------------------
+    def piece_cost(self, runs: Sequence[RunSpec], started: bool = False) -> float:
+        """Estimated seconds of a task of `runs`, a compilation included where
+        its shape has not yet run on every slot (`started`: it is counted)."""
+        if not runs:
+            return 0.0
+        shape = (runs[0].params.L, len(runs))
+        seen = self._shape_tasks.get(shape, 0) - (1 if started else 0)
+        return self.model.task_cost([r.params for r in runs], compiles=seen < self.slots)
 
-        `outcomes`: its runs' outcomes (None when the task failed as a whole);
-        `idle`: nothing else is pending. A measured speed cuts everything held
-        at it; with none, an idle cluster gets everything held cut at the
-        prior, and otherwise this slot gets the next prior-cut piece, so that
-        none idles. Nothing once the held pieces are out.
-        """
-        if not self.held:
+    def total_cost(self) -> float:
+        """Estimated seconds of all the work held (not yet submitted)."""
+        return sum(self.piece_cost(p) for p in self.held)
+
+    def _run_costs(self, runs: Sequence[RunSpec]) -> dict[str, float]:
+        return {r.run_id: self.model.run_s(r.params) for r in runs}
+
+    # ---- cutting ------------------------------------------------------------
+    def _sizes(self) -> dict[tuple, int]:
+        """Runs per piece of each group: its share of the estimated work over
+        `slots * PIECES_PER_SLOT` pieces, within the budget and the batch caps."""
+        costs = {k: sum(self.model.run_s(r.params) for r in g) for k, g in self._groups.items()}
+        target = min(self.budget_s, sum(costs.values()) / (self.slots * PIECES_PER_SLOT))
+        sizes = {}
+        for key, members in self._groups.items():
+            L = members[0].params.L
+            cap = 1 if L > AUTO_BATCH_MAX_L else min(AUTO_BATCH_MAX_R, max_batch(L, self.arch))
+            n = max(1, round(costs[key] / target)) if target > 0 else 1
+            sizes[key] = max(1, min(cap, math.ceil(len(members) / n)))
+        return sizes
+
+    def _cut(self, free: int = 0) -> list[list[RunSpec]]:
+        """The held runs of every group cut at the current model, costliest
+        piece first; at least `free` pieces where there are enough runs."""
+        pieces: list[list[RunSpec]] = []
+        for key, members in self._groups.items():
+            if not members:
+                continue
+            size = self._size[key]
+            pieces.extend(cut_by_cost(members, math.ceil(len(members) / size), size,
+                                      self._run_costs(members)))
+        while len(pieces) < free:
+            big = max(pieces, key=len, default=None)
+            if big is None or len(big) < 2:
+                break
+            pieces.remove(big)
+            pieces.extend(cut_by_cost(big, 2, len(big), self._run_costs(big)))
+        pieces.sort(key=lambda p: -self.piece_cost(p))
+        return pieces
+
+    def take(self, free: int) -> list[list[RunSpec]]:
+        """Up to `free` held pieces to submit now, the costliest first."""
+        if free <= 0 or not self.held:
             return []
-        cost = measured_cost(group, outcomes) if outcomes is not None else None
-        if cost is not None or idle:
-            cut = bound_batches(_merge_held(self.held), self.budget_s, self.threads,
-                                site_shake_s=cost)
-            self.held.clear()
-            return cut
-        return [self.held.pop(0)[1]]
+        if self.auto:
+            self.held = self._cut(free)
+        out, self.held = self.held[:free], self.held[free:]
+        for piece in out:
+            ids = {r.run_id for r in piece}
+            for key, members in self._groups.items():
+                self._groups[key] = [r for r in members if r.run_id not in ids]
+            self._note_submitted(piece)
+        return out
 
+    def _note_submitted(self, piece: list[RunSpec]) -> None:
+        self.estimates[piece[0].run_id] = self.piece_cost(piece)
+        shape = (piece[0].params.L, len(piece))
+        self._shape_tasks[shape] = self._shape_tasks.get(shape, 0) + 1
 
-def _merge_held(held: list[tuple[int, list[RunSpec]]]) -> list[list[RunSpec]]:
-    """The held pieces put back together by the group they were cut from."""
-    groups: dict[int, list[RunSpec]] = {}
-    for i, runs in held:
-        groups.setdefault(i, []).extend(runs)
-    return list(groups.values())
+    def after(self, group: list[RunSpec], outcomes: list[dict[str, Any]] | None,
+              free: int) -> list[list[RunSpec]]:
+        """The tasks to submit now that the task of `group` has finished:
+        its measurement refits the model (None: the task failed as a whole),
+        and the held runs are cut again at it for the `free` slots."""
+        m = measurement(group, outcomes)
+        self.last_measurement = m
+        if m is not None:
+            self.model.refit(m)
+        return self.take(free)
+
+    # ---- the ETA --------------------------------------------------------------
+    def remaining(self, task: Running) -> float:
+        """Estimated seconds left of a task in flight."""
+        est = self.estimates.get(task.group[0].run_id) or self.piece_cost(task.group, True)
+        if task.elapsed is None:
+            return est
+        f = min(1.0, max(0.0, task.fraction))
+        # The shakes' part of the estimate; the rest (start, compilation) comes first.
+        shakes_part = max(1e-9, self.model.task_cost([r.params for r in task.group])
+                          - self.model.task_s)
+        overhead = max(0.0, est - shakes_part)
+        if f == 0:  # nothing reported yet: still starting (compiling) or in shake 1
+            return shakes_part + max(0.0, overhead - task.elapsed)
+        left = (1.0 - f) * shakes_part
+        if task.elapsed > overhead:
+            # Its own speed so far over the estimate's, believed more as it goes.
+            ratio = min(4.0, max(0.25, (task.elapsed - overhead) / (f * shakes_part)))
+            left *= 1.0 + min(1.0, f / 0.25) * (ratio - 1.0)
+        return max(0.0, left)
+
+    def eta(self, in_flight: Sequence[Running]) -> float:
+        """Estimated seconds until the sweep ends: the tasks in flight (running,
+        or queued on the cluster), then the held pieces, costliest first, each
+        on the slot that frees first."""
+        running = [t for t in in_flight if t.elapsed is not None]
+        queued = [self.remaining(t) for t in in_flight if t.elapsed is None]
+        free = [self.remaining(t) for t in running]
+        free.sort()
+        free = free[-self.slots:] if len(free) > self.slots else free
+        free += [0.0] * (self.slots - len(free))
+        heapq.heapify(free)
+        for cost in [*queued, *sorted((self.piece_cost(p) for p in self.held), reverse=True)]:
+            heapq.heappush(free, heapq.heappop(free) + cost)
+        return max(free) if free else 0.0

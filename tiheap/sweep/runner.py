@@ -2,28 +2,32 @@
 
 `run_sweep` checks its arguments, locks and prepares the store (`lock`,
 `store`: runs whose group is complete are skipped, damaged ones set aside),
-then submits one task per run that is not complete yet, or per batch of
-compatible small runs (`plan`: which tasks, cut to about
-`plan.BATCH_BUDGET_S` of work with "auto" batching so that a kill loses
-little), resubmits a failed run alone up to `retries` times, and follows the
-tasks (`tiheap.progress`: a bar on a terminal, lines in logs). Workers
-compute and write their own groups (see `task` and `store`), so the driver
-holds no results and can be killed at any time: running the same command
-again skips what is complete and redoes the rest.
+then submits the runs that are not complete yet as tasks: one run, or a
+batch of compatible small runs (`plan`: with "auto" batching, pieces of
+about equal estimated cost from `tiheap.progress.CostModel`, the costliest
+first, one per free worker slot, the rest held and cut again at the model as
+it learns from each finished task). It resubmits a failed run alone up to
+`retries` times, and follows the tasks (`tiheap.progress`: a bar on a
+terminal, lines in logs, with the model's ETA and the workers busy and
+idle). Workers compute and write their own groups (see `task` and `store`),
+so the driver holds no results and can be killed at any time: running the
+same command again skips what is complete and redoes the rest.
 
 The cluster is `cluster`'s: by default an embedded `LocalCluster` of
 single-threaded worker processes; `scheduler=` connects to a running one
 instead (an address such as ``tcp://host:8786`` or a scheduler file, as
 dask-jobqueue or ``dask scheduler --scheduler-file`` write). The names that
 lived here before the split (`DASK_CONFIG`, `WORKER_ENV`, `local_cluster`,
-`client_kwargs`, `bound_batches`, `BATCH_BUDGET_S`) are re-exported; set
-`plan.BATCH_BUDGET_S`, not this module's copy, to change the budget.
+`client_kwargs`) are re-exported. `BATCH_BUDGET_S` is gone (#28): reading or
+setting it here or in `plan` raises AttributeError naming its replacement,
+`plan.TASK_BUDGET_S`.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import sys
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -37,12 +41,17 @@ from . import plan as _plan
 from . import store as _store
 from .cluster import DASK_CONFIG, WORKER_ENV, client_kwargs, local_cluster
 from .lock import StoreLock
-from .plan import BATCH_BUDGET_S, bound_batches
 from .spec import RunSpec, SweepSpec, load_spec
 
-__all__ = ["BATCH_BUDGET_S", "DASK_CONFIG", "LOCK_CHECK_S", "WORKER_ENV", "RunFailure",
-           "SweepResult", "bound_batches", "client_kwargs", "default_store", "local_cluster",
-           "run_sweep"]
+__all__ = ["DASK_CONFIG", "LOCK_CHECK_S", "WORKER_ENV", "RunFailure", "SweepResult",
+           "client_kwargs", "default_store", "local_cluster", "run_sweep"]
+
+#: Names that are gone, and what to use instead: reading or setting one is an
+#: AttributeError saying so (before #28, setting runner.BATCH_BUDGET_S did
+#: nothing at all, silently).
+REMOVED = _plan.REMOVED
+
+sys.modules[__name__].__class__ = _plan.GuardedModule
 
 logger = logging.getLogger("tiheap.sweep")
 
@@ -107,7 +116,7 @@ def default_store(spec_path: str | Path) -> Path:
 def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None,
               workers: int | None = None, scheduler: Any = None,
               progress: bool | str | None = True, retries: int = 1, verify: bool = False,
-              report_every: float = 30.0) -> SweepResult:
+              report_every: float = 30.0, cost_log: str | Path | None = None) -> SweepResult:
     """Run the sweep described by `spec_path` into a zarr store; resumable.
 
     `store` defaults to ``<spec stem>.zarr`` beside the spec. `workers` is the
@@ -120,9 +129,18 @@ def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None
 
     `progress` (on stderr): True or None shows a bar of run-shakes with an
     ETA on a terminal, and otherwise one line per completed run plus a status
-    line (``x/y runs, z run-shakes/s``) every `report_every` seconds and at
-    the end; "bar" or "lines" force one; False shows nothing (notes such as
+    line (``x/y runs, z run-shakes/s, about T left (workers: b busy, i
+    idle)``, T from the cost model) every `report_every` seconds and at the
+    end; "bar" or "lines" force one; False shows nothing (notes such as
     retries then go to the ``tiheap.sweep`` logger).
+
+    `cost_log`: a file to write, one JSON object a line, what the cost model
+    learns (``{"t", "event": "task", "wall_s", "compiled", "shake_wall",
+    "runs": [...]}`` per finished task) and the ETA every 2 s (``{"t",
+    "event": "eta", "eta_s", "runs_done"}``; t in seconds since the tasks
+    were first submitted), and ``{"t", "event": "end"}`` last: the record
+    behind tests/data/sweep_costs.jsonl and the ETA's check against the real
+    time left.
 
     A run is skipped only when its group passes the cheap check against its
     manifest (arrays, shapes, chunk sizes), or with `verify` the full
@@ -168,7 +186,7 @@ def run_sweep(spec_path: str | Path | SweepSpec, store: str | Path | None = None
             lock.check()
             with dask.config.set(DASK_CONFIG):
                 _execute(spec, todo, store_path, result, workers, scheduler, mode,
-                         retries, report_every, lock)
+                         retries, report_every, lock, cost_log)
         lock.check()
         _store.cleanup_staging(store_path)
     result.wall_s = time.perf_counter() - t0
@@ -194,7 +212,8 @@ def _prepare_store(spec: SweepSpec, runs: list[RunSpec], store_path: Path, verif
 
 def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: SweepResult,
              workers: int | None, scheduler: Any, mode: str, retries: int,
-             report_every: float, lock: StoreLock | None = None) -> None:
+             report_every: float, lock: StoreLock | None = None,
+             cost_log: str | Path | None = None) -> None:
     from distributed import as_completed
 
     from .task import run_batch, run_one
@@ -276,23 +295,35 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
                 for run in group:
                     failed(run, attempt, error, tb)
             fut.release()
-            # The first wave: the rest, cut at the speed measured here (retries
-            # above are pending already, so the cluster is idle only without them).
-            for g in plan.after(group, outcomes, idle=pending.is_empty()):
+            # Held work, cut again at the model refitted with what this task
+            # measured, for the slots now free (retries above hold one each).
+            for g in plan.after(group, outcomes, free=plan.slots - len(meta)):
                 pending.add(submit(g, 1))
+            if log is not None and plan.last_measurement is not None:
+                log.task(plan.last_measurement)
 
         # Tasks run one at a time per worker process (see task), whatever its
         # thread count: the worker count is what "auto" fills.
         plan = _plan.BatchPlan(todo, spec.batch, spec.arch, spec.threads,
                                _cluster.slots(client, spec.batch, note))
         n_tasks = plan.n_tasks
+
+        def eta() -> float:
+            """The model's seconds left: tasks in flight as they reported, then held."""
+            return plan.eta([_plan.Running(group, *prog.task_state(key))
+                             for key, (group, _) in list(meta.items())])
+
+        prog.follow(eta, plan.slots)
+        log = stack.enter_context(CostLog(cost_log)) if cost_log is not None else None
         prog.note(f"tiheap sweep: {len(todo)} of {result.total} runs to do, in {n_tasks}"
                   f"{' or more' if plan.held else ''} task{'s' if n_tasks != 1 else ''}, "
                   f"into {store_path}")
         if lock is not None:
             lock.check()
         pending = as_completed([submit(g, 1) for g in plan.first])
-        checked = time.monotonic()
+        checked = logged = time.monotonic()
+        if log is not None:
+            log.start(checked)
         try:
             while not pending.is_empty():
                 if lock is not None and time.monotonic() - checked >= LOCK_CHECK_S:
@@ -302,6 +333,9 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
                 for fut in batch:
                     finished(fut)
                 prog.tick()
+                if log is not None and time.monotonic() - logged >= 2.0:
+                    logged = time.monotonic()
+                    log.eta(eta(), prog.runs_complete)
                 if not batch:
                     time.sleep(0.1)
         except BaseException:
@@ -310,6 +344,44 @@ def _execute(spec: SweepSpec, todo: list[RunSpec], store_path: Path, result: Swe
             with contextlib.suppress(Exception):
                 client.cancel(list(pending.futures))
             raise
+
+
+class CostLog:
+    """`run_sweep(cost_log=...)`: one JSON object a line (see there)."""
+
+    def __init__(self, path: str | Path) -> None:
+        try:
+            self._f = open(path, "w", encoding="utf-8")  # noqa: SIM115 - closed in __exit__
+        except OSError as e:
+            raise UserError(f"cannot write the cost log {path}: {e.strerror}") from None
+        self.t0 = time.monotonic()
+
+    def start(self, t0: float) -> None:
+        self.t0 = t0
+
+    def _write(self, obj: dict[str, Any]) -> None:
+        import json
+
+        obj = {"t": round(time.monotonic() - self.t0, 3), **obj}
+        self._f.write(json.dumps(obj) + "\n")
+        self._f.flush()
+
+    def task(self, m: Any) -> None:
+        self._write({"event": "task", "wall_s": m.wall_s, "compiled": m.compiled,
+                     "shake_wall": [round(w, 5) for w in m.shake_wall],
+                     "runs": [{"L": r.L, "gamma": r.gamma, "nbar": r.nbar, "dt": r.dt,
+                               "alpha": r.alpha, "steps": list(r.steps),
+                               "sweeps": list(r.sweeps)} for r in m.runs]})
+
+    def eta(self, eta_s: float, runs_done: int) -> None:
+        self._write({"event": "eta", "eta_s": round(float(eta_s), 2), "runs_done": runs_done})
+
+    def __enter__(self) -> CostLog:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self._write({"event": "end"})
+        self._f.close()
 
 
 def _describe(fut: Any) -> tuple[str, str]:

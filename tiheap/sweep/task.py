@@ -53,6 +53,11 @@ class _Snapshots(Callback):
 #: simulations at once in one process, so tasks are serialised here.
 _TAICHI_LOCK = threading.Lock()
 
+#: Lattice shapes (L, replicas) this worker process has run: a task of a new
+#: one compiles the kernels for it (Taichi compiles per field shape), which the
+#: driver's cost model counts apart (`progress.TaskMeasurement.compiled`).
+_SHAPES_RUN: set[tuple[int, int]] = set()
+
 #: What a task needs to report its progress: (event topic, task key, seconds
 #: between events); see `progress.TaskReporter`. None: it does not report.
 Report = tuple[str, str, float] | None
@@ -90,11 +95,19 @@ def _run_one(params_dict: dict[str, Any], run_id: str, store_path: str,
     running = backend.init(arch, threads)
 
     snaps = _Snapshots(AtShakes(tuple(snapshot_ks)))
+    compiled = _new_shape(params.L, 1)
     with Simulation(params, [snaps, _reporter(report, 1, base)]) as sim:
         records = sim.run()
         columns = sim.columns
     return _write(store_path, run_id, params, coords, records, columns, snaps.k, snaps.frames,
-                  running, t0, batch=1)
+                  running, t0, batch=1, compiled=compiled)
+
+
+def _new_shape(L: int, replicas: int) -> bool:
+    """Whether this process runs an (L, replicas) lattice for the first time."""
+    new = (L, replicas) not in _SHAPES_RUN
+    _SHAPES_RUN.add((L, replicas))
+    return new
 
 
 def _complete_or_cleared(store_path: str, run_id: str) -> dict[str, Any] | None:
@@ -166,13 +179,15 @@ def _run_batch(runs: list[dict[str, Any]], store_path: str, snapshot_ks: list[in
         snaps = _Snapshots(AtShakes(tuple(snapshot_ks)))  # frames of all replicas
         # Runs complete already count as done (the runs of a batch share `shakes`).
         reporter = _reporter(report, len(todo), (len(runs) - len(todo)) * params[0].shakes)
+        compiled = _new_shape(params[0].L, len(todo))
         with Batch(params, [snaps, reporter]) as batch:
             records = batch.run()
             columns = batch.columns
         for r, run in enumerate(todo):
             outcomes[run["run_id"]] = _write(
                 store_path, run["run_id"], params[r], run.get("coords"), records[r], columns,
-                snaps.k, [f[r] for f in snaps.frames], running, t0, batch=len(todo))
+                snaps.k, [f[r] for f in snaps.frames], running, t0, batch=len(todo),
+                compiled=compiled)
     return [outcomes[run["run_id"]] for run in runs]
 
 
@@ -188,8 +203,12 @@ def series_arrays(records: list, columns: Sequence[str]) -> dict[str, np.ndarray
 
 def _write(store_path: str, run_id: str, params: Any, coords: dict[str, Any] | None,
            records: list, columns: Sequence[str], snap_k: list[int],
-           frames: list[np.ndarray], running: Any, t0: float, batch: int) -> dict[str, Any]:
-    """Write one run's group (series, snapshots, attributes); returns its summary."""
+           frames: list[np.ndarray], running: Any, t0: float, batch: int,
+           compiled: bool = True) -> dict[str, Any]:
+    """Write one run's group (series, snapshots, attributes); returns its summary,
+    with what the driver's cost model learns from (`cost`: the run's flight
+    steps and sweeps of shakes 1..K, its task's wall time of each of those
+    shakes, and whether the task compiled for a new lattice shape)."""
     series = series_arrays(records, columns)
     L = params.L
     snaps = np.stack(frames) if frames else np.zeros((0, L, L), np.float32)
@@ -211,4 +230,9 @@ def _write(store_path: str, run_id: str, params: Any, coords: dict[str, Any] | N
         series=series, snapshots=snaps, snapshot_k=np.asarray(snap_k, np.int64), attrs=attrs))
     return {"run_id": run_id, "status": status, "wall_s": time.perf_counter() - t0,
             "arch": running.describe(), "shakes": records[-1].k, "V_final": records[-1].V,
-            "host": os.uname().nodename, "pid": os.getpid(), "batch": batch}
+            "host": os.uname().nodename, "pid": os.getpid(), "batch": batch,
+            "cost": {"steps": [int(r.flight_steps) for r in records[1:]],
+                     "sweeps": [int(r.sweeps) for r in records[1:]],
+                     # A record's wall_s is its share of the batch's shake.
+                     "shake_wall": [float(r.wall_s) * batch for r in records[1:]],
+                     "compiled": bool(compiled)}}
