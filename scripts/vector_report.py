@@ -43,12 +43,14 @@ def main() -> int:
     s = State(args.L, 1)
     s.set_replicas([0], [10.0], [1.0], [0.1])
     observe.init_layer(s)
-    flight.launch(s, 1, p.xi, p.n0sq, p.n1sq)
-    flight.steps_replicas(s, 1, 0, *KernelArgs.of(p).step)
-    flight.steps_rows(s, 1, 2, *KernelArgs.of(p).step)
+    # The kernels' own argument lists (KernelArgs: the order the simulation passes).
+    ka = KernelArgs.of(p)
+    flight.launch(s, 1, *ka.launch)
+    flight.steps_replicas(s, 1, 0, *ka.step)
+    flight.steps_rows(s, 1, 2, *ka.step)
     flight.land_hops(s)
     s.set_nq(np.random.default_rng(0).integers(0, 6 << 16, (args.L, args.L)))
-    aval = (p.slope_c, p.slope_stop**2, p.beta, p.eta * p.avalanche_dt)
+    aval = ka.avalanche
     avalanche.reset(s)
     avalanche.sweeps_replicas(s, 1, *aval)
     avalanche.reset(s)
