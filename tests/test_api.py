@@ -44,3 +44,22 @@ def test_old_names_warn_and_say_what_replaces_them():
     assert "PooledLattices" not in simulation.__all__
     with pytest.raises(AttributeError, match="no_such_name"):
         simulation.no_such_name  # noqa: B018
+
+
+def test_bench_reference_L_warns_that_it_does_nothing(monkeypatch):
+    """run_bench's reference_L (bench --reference-L) is deprecated: set, it warns
+    and names where the reference check is now, before any bench work."""
+    import pytest
+
+    from tiheap import backend, bench
+
+    class Stop(Exception):
+        pass
+
+    def stop(*args, **kwargs):
+        raise Stop
+
+    monkeypatch.setattr(backend, "init", stop)
+    with pytest.warns(DeprecationWarning, match="tests/test_bench_reference.py"):
+        with pytest.raises(Stop):
+            bench.run_bench([8], 1, 1, "cpu", None, 32, None)
