@@ -152,5 +152,9 @@ def test_eta_places_held_pieces_on_the_slot_that_frees_first() -> None:
     # Twice as slow as estimated: the rest is believed twice as long.
     slow = est[0] - shakes_part + shakes_part
     assert p.remaining(plan.Running(t, slow, 0.5)) == pytest.approx(shakes_part, rel=0.01)
+    # Both tasks that slow: what has not started is believed twice as long too
+    # (the machine is busier than when the model was fitted).
+    both = p.eta([plan.Running(t, slow, 0.5) for t in p.first])
+    assert both == pytest.approx(shakes_part + 2 * sum(held[0::2]), rel=0.02)
     # Queued (not started) tasks count whole.
     assert p.eta([plan.Running(t, None) for t in p.first]) == pytest.approx(eta, rel=0.01)

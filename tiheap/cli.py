@@ -12,7 +12,6 @@ import sys
 from pathlib import Path
 
 from .backend import ARCHES
-from .bench import run_bench
 from .errors import UserError
 from .job import GuardTripped, RunOptions, resume_job, run_job
 from .output import vplot
@@ -433,6 +432,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.reference_L:  # 0 asked to skip the comparison: what now always happens
                 print("tiheap bench: --reference-L is deprecated and does nothing (the "
                       "reference check is tests/test_bench_reference.py)", file=sys.stderr)
+            from .bench import run_bench  # its baselines are not a run's business
+
             run_bench(args.L, args.shakes, args.repeats, args.arch, args.threads,
                       None, args.json, replicas=args.replicas,
                       replica_L=args.replica_L, baselines=baselines,

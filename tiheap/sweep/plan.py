@@ -255,34 +255,49 @@ class BatchPlan:
     # ---- the ETA --------------------------------------------------------------
     def remaining(self, task: Running) -> float:
         """Estimated seconds left of a task in flight."""
+        return self._remaining(task)[0]
+
+    def _remaining(self, task: Running) -> tuple[float, float | None]:
+        """(seconds left of a task in flight, its speed so far over the
+        estimate's where it has reported shakes done, else None)."""
         est = self.estimates.get(task.group[0].run_id) or self.piece_cost(task.group, True)
         if task.elapsed is None:
-            return est
+            return est, None
         f = min(1.0, max(0.0, task.fraction))
         # The shakes' part of the estimate; the rest (start, compilation) comes first.
         shakes_part = max(1e-9, self.model.task_cost([r.params for r in task.group])
                           - self.model.task_s)
         overhead = max(0.0, est - shakes_part)
         if f == 0:  # nothing reported yet: still starting (compiling) or in shake 1
-            return shakes_part + max(0.0, overhead - task.elapsed)
+            return shakes_part + max(0.0, overhead - task.elapsed), None
         left = (1.0 - f) * shakes_part
+        ratio = None
         if task.elapsed > overhead:
             # Its own speed so far over the estimate's, believed more as it goes.
             ratio = min(4.0, max(0.25, (task.elapsed - overhead) / (f * shakes_part)))
             left *= 1.0 + min(1.0, f / 0.25) * (ratio - 1.0)
-        return max(0.0, left)
+        return max(0.0, left), ratio
 
     def eta(self, in_flight: Sequence[Running]) -> float:
         """Estimated seconds until the sweep ends: the tasks in flight (running,
         or queued on the cluster), then the held pieces, costliest first, each
         on the slot that frees first."""
-        running = [t for t in in_flight if t.elapsed is not None]
+        running = [(t, *self._remaining(t)) for t in in_flight if t.elapsed is not None]
         queued = [self.remaining(t) for t in in_flight if t.elapsed is None]
-        free = [self.remaining(t) for t in running]
+        # What has not started is estimated at the speed the running tasks show now
+        # over the model's (the machine may be busier or quieter than when it was
+        # fitted), as far as they have gone: weights are their fractions done.
+        w = sum(min(1.0, t.fraction / 0.25) for t, _, r in running if r is not None)
+        speed = 1.0
+        if w > 0:
+            mean = sum(min(1.0, t.fraction / 0.25) * r for t, _, r in running
+                       if r is not None) / w
+            speed = 1.0 + min(1.0, w) * (min(2.0, max(0.5, mean)) - 1.0)
+        free = [left for _, left, _ in running]
         free.sort()
         free = free[-self.slots:] if len(free) > self.slots else free
         free += [0.0] * (self.slots - len(free))
         heapq.heapify(free)
         for cost in [*queued, *sorted((self.piece_cost(p) for p in self.held), reverse=True)]:
-            heapq.heappush(free, heapq.heappop(free) + cost)
+            heapq.heappush(free, heapq.heappop(free) + speed * cost)
         return max(free) if free else 0.0

@@ -22,9 +22,10 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import UserError
-from . import integrity
-from . import store as _store
-from .lock import StoreLock
+
+# The store's modules (zarr's checks, the lock) are imported where they are
+# used: the CLI registers `verify` with every command, a run included, and a
+# run needs none of them (start-up, #27).
 
 DESCRIPTION = (
     "Check every run group of a sweep store against its manifest (arrays, shapes, chunk "
@@ -60,6 +61,9 @@ class VerifyResult:
             if rid in self.moved:
                 line += f" -> set aside in {self.moved[rid]}"
             lines.append(line)
+        from . import integrity
+        from . import store as _store
+
         whole = [rid for rid, notes in self.notes.items() if integrity.WHOLE_SNAPSHOTS in notes]
         for rid, notes in self.notes.items():
             lines += [f"note: {rid}: {note}" for note in notes
@@ -93,6 +97,9 @@ def verify_store(store: str | Path, repair: bool = False, full: bool = True) -> 
     With `repair` the store is locked and every damaged or incomplete group
     is set aside. A path that is not a sweep store is a UserError.
     """
+    from . import store as _store
+    from .lock import StoreLock
+
     t0 = time.perf_counter()
     store = Path(store).absolute()
     if not store.exists():
