@@ -158,3 +158,17 @@ def test_eta_places_held_pieces_on_the_slot_that_frees_first() -> None:
     assert both == pytest.approx(shakes_part + 2 * sum(held[0::2]), rel=0.02)
     # Queued (not started) tasks count whole.
     assert p.eta([plan.Running(t, None) for t in p.first]) == pytest.approx(eta, rel=0.01)
+
+
+def test_small_runs_stay_in_batches_one_piece_per_slot() -> None:
+    """Batching still pays (#27): where pieces would cost little more than a
+    task's start, "auto" cuts only as many as there are slots."""
+    runs = _runs(30, 16, 10)
+    p = plan.BatchPlan(runs, "auto", "cpu", 1, slots=2)
+    assert [len(t) for t in p.first] == [15, 15] and not p.held
+    # 300 times the shakes: 6 pieces of 5 runs, each worth MIN_PIECE_TASKS starts.
+    p = plan.BatchPlan(_runs(30, 16, 3000), "auto", "cpu", 1, slots=2)
+    sizes = [len(t) for t in p.first + p.held]
+    assert 2 < len(sizes) <= 2 * plan.PIECES_PER_SLOT and sum(sizes) == 30
+    assert min(p.model.run_s(r.params) * len(t) for t in p.first for r in t[:1]) >= \
+        plan.MIN_PIECE_TASKS * p.model.task_s * 0.7

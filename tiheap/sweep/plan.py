@@ -5,8 +5,9 @@ gamma, nbar, L, K and the avalanche's sweeps), which starts at the prior and
 is refitted from every task that finishes. With batch = "auto" on the CPU
 the runs of each group of compatible runs (`grouping`: those that may share
 a `Batch`) are cut into pieces of about equal estimated cost, about
-`PIECES_PER_SLOT` per worker slot and none over `TASK_BUDGET_S` (a kill
-loses little), with the same number of replicas in each piece of a group
+`PIECES_PER_SLOT` per worker slot (fewer where pieces would cost less than
+`MIN_PIECE_TASKS` task starts, never fewer than the slots) and none over
+`TASK_BUDGET_S` (a kill loses little), with the same number of replicas in each piece of a group
 (a new lattice shape costs each worker a compilation). The driver submits
 one piece per free slot, the costliest first (longest-processing-time
 order), and holds the rest; each time a task finishes, the model is refitted
@@ -38,13 +39,17 @@ from ..progress.model import CostModel, TaskMeasurement, measurement_of
 from .grouping import AUTO_BATCH_MAX_L, AUTO_BATCH_MAX_R, group_runs, max_batch
 from .spec import RunSpec
 
-__all__ = ["PIECES_PER_SLOT", "TASK_BUDGET_S", "BatchPlan", "Running", "cut_by_cost",
-           "measurement"]
+__all__ = ["MIN_PIECE_TASKS", "PIECES_PER_SLOT", "TASK_BUDGET_S", "BatchPlan", "Running",
+           "cut_by_cost", "measurement"]
 
 #: "auto" cuts the work into about this many pieces per worker slot: enough
 #: that the last wave is short, few enough that a task's start and a batch's
 #: savings still count.
 PIECES_PER_SLOT = 4
+#: ... but no piece of fewer seconds than this many times a task's own start
+#: cost (`CostModel.task_s`), where there is work enough for one per slot: a
+#: sweep of small runs stays in batches, which pay there most.
+MIN_PIECE_TASKS = 10.0
 #: "auto" on the CPU: no piece is estimated at more than this many seconds,
 #: so that a killed worker or driver loses at most about this much per worker.
 TASK_BUDGET_S = 180.0
@@ -194,7 +199,9 @@ class BatchPlan:
         """Runs per piece of each group: its share of the estimated work over
         `slots * PIECES_PER_SLOT` pieces, within the budget and the batch caps."""
         costs = {k: sum(self.model.run_s(r.params) for r in g) for k, g in self._groups.items()}
-        target = min(self.budget_s, sum(costs.values()) / (self.slots * PIECES_PER_SLOT))
+        total = sum(costs.values())
+        target = max(total / (self.slots * PIECES_PER_SLOT), MIN_PIECE_TASKS * self.model.task_s)
+        target = min(self.budget_s, target, total / self.slots)
         sizes = {}
         for key, members in self._groups.items():
             L = members[0].params.L
