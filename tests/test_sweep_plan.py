@@ -143,18 +143,23 @@ def test_eta_places_held_pieces_on_the_slot_that_frees_first() -> None:
     # At the start: each slot's task, then 3 of the 6 held pieces per slot.
     eta = p.eta([plan.Running(t, 0.0, 0.0) for t in p.first])
     assert eta == pytest.approx(max(est) + sum(held[0::2]), rel=0.01)
-    # A task that reports half of its shakes done at the estimate's speed has
-    # about half of its shakes' part left.
+    # A task that reports half of its shakes done has about half of its
+    # shakes' part left (no rate between reports yet: the model's).
     t = p.first[0]
     shakes_part = p.model.task_cost([r.params for r in t]) - p.model.task_s
-    half = est[0] - shakes_part + shakes_part / 2
-    assert p.remaining(plan.Running(t, half, 0.5)) == pytest.approx(shakes_part / 2, rel=0.01)
-    # Twice as slow as estimated: the rest is believed twice as long.
-    slow = est[0] - shakes_part + shakes_part
-    assert p.remaining(plan.Running(t, slow, 0.5)) == pytest.approx(shakes_part, rel=0.01)
+    assert p.remaining(plan.Running(t, 30.0, 0.5)) == pytest.approx(shakes_part / 2, rel=0.01)
+    # Its reports over 30 s say it goes at half the model's speed: the rest is
+    # believed twice as long; over 5 s, a quarter of that.
+    slow = 1 / (2 * shakes_part)
+    assert p.remaining(plan.Running(t, 30.0, 0.5, slow, 30.0)) == \
+        pytest.approx(shakes_part, rel=0.01)
+    assert p.remaining(plan.Running(t, 30.0, 0.5, slow, 5.0)) == \
+        pytest.approx(shakes_part / 2 * 1.25, rel=0.01)
+    # Still compiling (nothing reported): its shakes' part is all ahead.
+    assert p.remaining(plan.Running(t, 1e3, 0.0)) == pytest.approx(shakes_part, rel=0.01)
     # Both tasks that slow: what has not started is believed twice as long too
     # (the machine is busier than when the model was fitted).
-    both = p.eta([plan.Running(t, slow, 0.5) for t in p.first])
+    both = p.eta([plan.Running(t, 30.0, 0.5, slow, 30.0) for t in p.first])
     assert both == pytest.approx(shakes_part + 2 * sum(held[0::2]), rel=0.02)
     # Queued (not started) tasks count whole.
     assert p.eta([plan.Running(t, None) for t in p.first]) == pytest.approx(eta, rel=0.01)

@@ -137,6 +137,27 @@ def test_reported_counts_replace_the_estimate() -> None:
     assert p.work_total == 300
 
 
+def test_task_state_rate_between_reports_leaves_the_start_out() -> None:
+    """The ETA's view of a running task: elapsed, fraction done, and the rate
+    between its first and last report (a long compilation before the first
+    report does not slow it)."""
+    clock = Clock()
+    p = pg.SweepProgress("none", runs_total=2, clock=clock, stream=io.StringIO())
+    p.add_task("a", runs=2, shakes=50, L=8)
+    assert p.task_state("a") == (None, 0.0, None, 0.0)
+    p.started("a")
+    clock.t += 60  # compiling
+    p.reported("a", 0)
+    assert p.task_state("a") == (60, 0.0, None, 0.0)
+    p.reported("a", 10)
+    clock.t += 8
+    p.reported("a", 50)
+    elapsed, frac, rate, span = p.task_state("a")
+    assert (elapsed, frac, span) == (68, 0.5, 8) and rate == pytest.approx(0.4 / 8)
+    p.task_done("a")
+    assert p.task_state("a") == (None, 0.0, None, 0.0)
+
+
 class FakeWorker:
     def __init__(self) -> None:
         self.events: list[tuple[str, dict]] = []

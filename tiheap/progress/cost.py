@@ -40,6 +40,9 @@ class TaskWork:
     sites: int  # L * L
     started: float | None = None
     reported: int | None = None  # run-shakes done, as the task last said
+    # (time, run-shakes) of its first report with shakes done, and of its last
+    first_report: tuple[float, int] | None = None
+    last_report: tuple[float, int] | None = None
 
     @property
     def work(self) -> int:
@@ -89,6 +92,11 @@ class SweepWork:
             if task.started is None:
                 task.started = self.clock()
             task.reported = max(task.reported or 0, min(int(done), task.work))
+            if task.reported > 0:
+                now = self.clock()
+                if task.first_report is None:
+                    task.first_report = (now, task.reported)
+                task.last_report = (now, task.reported)
 
     def task_done(self, key: str) -> None:
         """The task ended, well or not: its work is no longer in flight."""
@@ -131,13 +139,22 @@ class SweepWork:
         with self._lock:
             return sum(t.started is not None for t in self._tasks.values())
 
-    def task_state(self, key: str) -> tuple[float | None, float]:
-        """(seconds since task `key` started, or None if it has not; the
-        fraction of its run-shakes it last reported done)."""
+    def task_state(self, key: str) -> tuple[float | None, float, float | None, float]:
+        """Of task `key`: (seconds since it started, or None if it has not; the
+        fraction of its run-shakes it last reported done; the fraction per
+        second between its first and its last report with shakes done, or
+        None; the seconds between those two reports). The rate leaves out
+        the start and compilation, and averages over the delays of the
+        reports (a worker's events leave between kernel launches)."""
         now = self.clock()
         with self._lock:
             task = self._tasks.get(key)
-            if task is None or task.started is None:
-                return None, 0.0
-            done = task.reported or 0
-            return now - task.started, done / task.work if task.work else 0.0
+            if task is None or task.started is None or not task.work:
+                return None, 0.0, None, 0.0
+            frac = (task.reported or 0) / task.work
+            rate, span = None, 0.0
+            if task.first_report and task.last_report:
+                span = task.last_report[0] - task.first_report[0]
+                if span > 0 and task.last_report[1] > task.first_report[1]:
+                    rate = (task.last_report[1] - task.first_report[1]) / task.work / span
+            return now - task.started, frac, rate, span

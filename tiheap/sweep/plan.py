@@ -129,12 +129,15 @@ def measurement(group: Sequence[RunSpec], outcomes: Sequence[dict[str, Any]] | N
 @dataclass
 class Running:
     """A task in flight, as the ETA sees it: its runs, the seconds since it
-    started (None: queued, not started) and the fraction of its run-shakes it
-    reported done."""
+    started (None: queued, not started), the fraction of its run-shakes it
+    reported done, and the fraction per second its reports show over the
+    `span` seconds between its first and last (None: not yet)."""
 
     group: list[RunSpec]
     elapsed: float | None = None
     fraction: float = 0.0
+    rate: float | None = None
+    span: float = 0.0
 
 
 class BatchPlan:
@@ -264,43 +267,43 @@ class BatchPlan:
         """Estimated seconds left of a task in flight."""
         return self._remaining(task)[0]
 
-    def _remaining(self, task: Running) -> tuple[float, float | None]:
-        """(seconds left of a task in flight, its speed so far over the
-        estimate's where it has reported shakes done, else None)."""
+    def _remaining(self, task: Running) -> tuple[float, float | None, float]:
+        """(seconds left of a task in flight; its speed over the model's, from
+        its reports, or None; how much that speed is believed, 0-1)."""
         est = self.estimates.get(task.group[0].run_id) or self.piece_cost(task.group, True)
         if task.elapsed is None:
-            return est, None
+            return est, None, 0.0
         f = min(1.0, max(0.0, task.fraction))
         # The shakes' part of the estimate; the rest (start, compilation) comes first.
         shakes_part = max(1e-9, self.model.task_cost([r.params for r in task.group])
                           - self.model.task_s)
         overhead = max(0.0, est - shakes_part)
         if f == 0:  # nothing reported yet: still starting (compiling) or in shake 1
-            return shakes_part + max(0.0, overhead - task.elapsed), None
+            return shakes_part + max(0.0, overhead - task.elapsed), None, 0.0
         left = (1.0 - f) * shakes_part
-        ratio = None
-        if task.elapsed > overhead:
-            # Its own speed so far over the estimate's, believed more as it goes.
-            ratio = min(4.0, max(0.25, (task.elapsed - overhead) / (f * shakes_part)))
-            left *= 1.0 + min(1.0, f / 0.25) * (ratio - 1.0)
-        return max(0.0, left), ratio
+        if task.rate is None or task.rate <= 0:
+            return left, None, 0.0
+        # Its own rate between reports (start and compilation left out), believed
+        # more as the reports span more time.
+        ratio = min(4.0, max(0.25, 1.0 / (task.rate * shakes_part)))
+        w = min(1.0, task.span / 20.0)
+        return left * (1.0 + w * (ratio - 1.0)), ratio, w
 
     def eta(self, in_flight: Sequence[Running]) -> float:
         """Estimated seconds until the sweep ends: the tasks in flight (running,
         or queued on the cluster), then the held pieces, costliest first, each
         on the slot that frees first."""
-        running = [(t, *self._remaining(t)) for t in in_flight if t.elapsed is not None]
+        running = [self._remaining(t) for t in in_flight if t.elapsed is not None]
         queued = [self.remaining(t) for t in in_flight if t.elapsed is None]
         # What has not started is estimated at the speed the running tasks show now
         # over the model's (the machine may be busier or quieter than when it was
-        # fitted), as far as they have gone: weights are their fractions done.
-        w = sum(min(1.0, t.fraction / 0.25) for t, _, r in running if r is not None)
+        # fitted), as far as their reports are believed.
+        w = sum(wt for _, r, wt in running if r is not None)
         speed = 1.0
         if w > 0:
-            mean = sum(min(1.0, t.fraction / 0.25) * r for t, _, r in running
-                       if r is not None) / w
-            speed = 1.0 + min(1.0, w) * (min(2.0, max(0.5, mean)) - 1.0)
-        free = [left for _, left, _ in running]
+            mean = sum(wt * r for _, r, wt in running if r is not None) / w
+            speed = 1.0 + min(1.0, w) * (min(3.0, max(1 / 3, mean)) - 1.0)
+        free = [left for left, _, _ in running]
         free.sort()
         free = free[-self.slots:] if len(free) > self.slots else free
         free += [0.0] * (self.slots - len(free))
