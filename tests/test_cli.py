@@ -311,10 +311,11 @@ def test_bench_reference_L_is_accepted_and_does_nothing(flag, monkeypatch, capsy
     """--reference-L is kept for old command lines (scripts/thread_check.sh
     passes 0) and does nothing: the bench gets no reference size whatever it
     says, and a size other than 0 (the old "skip") is told so in one line."""
-    from tiheap import cli
+    from tiheap import bench, cli
 
     seen = []
-    monkeypatch.setattr(cli, "run_bench", lambda *a, **k: seen.append(a[5]))
+    # cli imports run_bench from tiheap.bench when the command is bench (745a822).
+    monkeypatch.setattr(bench, "run_bench", lambda *a, **k: seen.append(a[5]))
     assert cli.main(["bench", "--L", "8", *flag]) == 0
     err = capsys.readouterr().err
     assert seen == [None]
