@@ -34,7 +34,7 @@ def _ran(model: CostModel, group: list[RunSpec], speed: float = 1.0,
     with each run's steps and sweeps as the model predicts them."""
     K = group[0].params.shakes
     shake = sum(model.run_shake_s(r.params) for r in group) + model.seconds[0]
-    wall = model.task_s + K * shake * speed
+    wall = model.task_s + len(group) * model.write_s + K * shake * speed
     return [{"status": "written", "wall_s": wall,
              "cost": {"steps": [round(model.steps(r.params))] * K,
                       "sweeps": [round(model.sweeps(r.params))] * K,
@@ -146,21 +146,24 @@ def test_eta_places_held_pieces_on_the_slot_that_frees_first() -> None:
     # A task that reports half of its shakes done has about half of its
     # shakes' part left (no rate between reports yet: the model's).
     t = p.first[0]
-    shakes_part = p.model.task_cost([r.params for r in t]) - p.model.task_s
-    assert p.remaining(plan.Running(t, 30.0, 0.5)) == pytest.approx(shakes_part / 2, rel=0.01)
+    writes = len(t) * p.model.write_s
+    shakes_part = p.model.task_cost([r.params for r in t]) - p.model.task_s - writes
+    assert p.remaining(plan.Running(t, 30.0, 0.5)) == \
+        pytest.approx(shakes_part / 2 + writes, rel=0.01)
     # Its reports over 30 s say it goes at half the model's speed: the rest is
     # believed twice as long; over 5 s, a quarter of that.
     slow = 1 / (2 * shakes_part)
     assert p.remaining(plan.Running(t, 30.0, 0.5, slow, 30.0)) == \
-        pytest.approx(shakes_part, rel=0.01)
+        pytest.approx(shakes_part + writes, rel=0.01)
     assert p.remaining(plan.Running(t, 30.0, 0.5, slow, 5.0)) == \
-        pytest.approx(shakes_part / 2 * 1.25, rel=0.01)
-    # Still compiling (nothing reported): its shakes' part is all ahead.
-    assert p.remaining(plan.Running(t, 1e3, 0.0)) == pytest.approx(shakes_part, rel=0.01)
+        pytest.approx(shakes_part / 2 * 1.25 + writes, rel=0.01)
+    # Still compiling (nothing reported): its shakes and writes are all ahead.
+    assert p.remaining(plan.Running(t, 1e3, 0.0)) == \
+        pytest.approx(shakes_part + writes, rel=0.01)
     # Both tasks that slow: what has not started is believed twice as long too
     # (the machine is busier than when the model was fitted).
     both = p.eta([plan.Running(t, 30.0, 0.5, slow, 30.0) for t in p.first])
-    assert both == pytest.approx(shakes_part + 2 * sum(held[0::2]), rel=0.02)
+    assert both == pytest.approx(shakes_part + writes + 2 * sum(held[0::2]), rel=0.02)
     # Queued (not started) tasks count whole.
     assert p.eta([plan.Running(t, None) for t in p.first]) == pytest.approx(eta, rel=0.01)
 

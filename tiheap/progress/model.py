@@ -13,9 +13,10 @@ the replicas of a batch share. `steps` is the shake's RK4 flight steps and
   power law ``exp(a0) (alpha(nbar) gamma)^a1 nbar^a2`` and steps = time / dt;
 * the sweeps per shake are ``exp(b0) gamma^b1 nbar^b2 L^b3``.
 
-A task (one run or a batch) costs `task_s` more: starting, writing its
-groups, and where its lattice shape is new to the worker process, compiling
-the kernels for it (`compile_s`; Taichi compiles per field shape).
+A task (one run or a batch) costs more: `task_s` to start, `write_s` per run
+to write its group (with its snapshots) into the store, and where its
+lattice shape is new to the worker process, compiling the kernels for it
+(`compile_s`; Taichi compiles per field shape).
 
 Every coefficient starts at a prior (`PRIOR`, measured on the 2-core
 development machine: tests/data/sweep_costs.json) and is refitted from what
@@ -41,16 +42,20 @@ __all__ = ["PRIOR", "PRIOR_WEIGHT", "CostModel", "RunMeasurement", "TaskMeasurem
            "measurement_of"]
 
 #: Prior coefficients (threads = 1); see the module docstring for what each
-#: means. Fitted with `CostModel.fit` to tests/data/sweep_costs.json (L = 128,
-#: K = 80, gamma = 6-20, nbar = 1, 2 workers on the 2-core machine); nbar's
-#: and L's exponents are guesses (that sweep does not vary them): the sweeps
-#: refit them when they vary.
+#: means. The fit (`CostModel.fit`, no prior) of tests/data/sweep_costs.jsonl:
+#: the issue's sweep (L = 128, K = 80, gamma = 6-20, nbar = 1) on 2 workers
+#: of the 2-core machine while other work kept its load average at 4-8, so
+#: they are slow for a quiet machine (the sweep refits them as it goes).
+#: nbar's and L's exponents are not seen there: 0, refitted where they vary.
+#: `task_s` is not fitted (with equal pieces it cannot be told from the
+#: writes); 0.5 s is a task's round trip through Dask on this machine.
 PRIOR: dict[str, Any] = {
     "flight": (1.92, 0.92, 0.0),  # ln T = a0 + a1 ln(alpha(nbar) gamma) + a2 ln nbar
-    "sweeps": (3.5, 0.74, 0.0, 0.0),  # ln S = b0 + b1 ln gamma + b2 ln nbar + b3 ln L
-    "seconds": (1.0e-3, 2.0e-8, 6.0e-9, 1.2e-9),  # c_shake, c_site, c_step, c_sweep
-    "task_s": 0.6,
-    "compile_s": 8.0,
+    "sweeps": (3.81, 0.74, 0.0, 0.0),  # ln S = b0 + b1 ln gamma + b2 ln nbar + b3 ln L
+    "seconds": (0.033, 2.7e-7, 5.3e-9, 1.75e-8),  # c_shake, c_site, c_step, c_sweep
+    "task_s": 0.5,
+    "write_s": 0.9,
+    "compile_s": 26.0,
 }
 #: How many measurements (runs for the steps and sweeps, task-shakes for the
 #: seconds, tasks for the overheads) the prior counts as.
@@ -91,14 +96,27 @@ def measurement_of(params: Params, steps: Sequence[int], sweeps: Sequence[int]) 
 
 
 def _ridge(X: np.ndarray, y: np.ndarray, prior: np.ndarray, weight: float,
-           scale: np.ndarray) -> np.ndarray:
-    """Least squares of y on X with the prior as `weight` extra rows per
-    coefficient (row j: scale_j (beta_j - prior_j) = 0)."""
-    n = X.shape[1]
-    Xa = np.vstack([X, math.sqrt(weight) * np.diag(scale)])
-    ya = np.concatenate([y, math.sqrt(weight) * scale * prior])
+           scale: np.ndarray, nonnegative: bool = False) -> np.ndarray:
+    """Least squares of y on X with the prior counted as `weight` measurements:
+    its predictions at the measured rows, with a total weight of `weight`
+    rows; and a vanishing pull (1e-6 of that, row j: scale_j (beta_j -
+    prior_j) = 0) that keeps at the prior what the rows cannot tell apart
+    (a column that does not vary). `nonnegative`: every coefficient >= 0,
+    solved as such (clipping an unconstrained solution would unbalance the
+    others)."""
+    k = X.shape[1]
+    a = math.sqrt(weight / max(1, X.shape[0]))
+    b = math.sqrt(1e-6 * weight)
+    Xa = np.vstack([X, a * X, b * np.diag(scale)])
+    ya = np.concatenate([y, a * (X @ prior), b * scale * prior])
+    if nonnegative:
+        from scipy.optimize import nnls  # lazy: only the sweep driver fits
+
+        s = np.where(scale > 0, scale, 1.0)  # columns of one size, for the solver
+        beta, _ = nnls(Xa / s, ya)
+        return beta[:k] / s
     beta, *_ = np.linalg.lstsq(Xa, ya, rcond=None)
-    return beta[:n]
+    return beta[:k]
 
 
 @dataclass
@@ -114,6 +132,7 @@ class CostModel:
     sweeps_coef: tuple[float, ...] = PRIOR["sweeps"]
     seconds: tuple[float, ...] = PRIOR["seconds"]
     task_s: float = PRIOR["task_s"]
+    write_s: float = PRIOR["write_s"]
     compile_s: float = PRIOR["compile_s"]
     threads: int = 1
     measured: list[TaskMeasurement] = field(default_factory=list, repr=False)
@@ -155,7 +174,7 @@ class CostModel:
         if not runs:
             return 0.0
         shakes = max(p.shakes for p in runs)
-        return (self.task_s + (self.compile_s if compiles else 0.0)
+        return (self.task_s + (self.compile_s if compiles else 0.0) + len(runs) * self.write_s
                 + shakes * self.seconds[0] + sum(self.run_s(p) for p in runs))
 
     # ---- fitting ----------------------------------------------------------
@@ -164,7 +183,7 @@ class CostModel:
         self.measured.append(m)
         new = CostModel.fit(self.measured, threads=self.threads, prior=self._prior())
         self.flight, self.sweeps_coef, self.seconds = new.flight, new.sweeps_coef, new.seconds
-        self.task_s, self.compile_s = new.task_s, new.compile_s
+        self.task_s, self.write_s, self.compile_s = new.task_s, new.write_s, new.compile_s
         return self
 
     def _prior(self) -> CostModel:
@@ -206,18 +225,20 @@ class CostModel:
             overheads.append((t, feats[0]))
         if rows:
             X, y = np.array(rows), np.array(ys)
-            c = _ridge(X, y, np.array(base.seconds), weight, np.abs(X).mean(axis=0))
-            model.seconds = tuple(float(max(0.0, v)) for v in c)
+            c = _ridge(X, y, np.array(base.seconds), weight, np.abs(X).mean(axis=0),
+                       nonnegative=True)
+            model.seconds = tuple(float(v) for v in c)
         if overheads:
             c = np.array(model.seconds)
             extra = [(t, t.wall_s - sum(t.shake_wall[1:]) - float(np.dot(c, f0)))
                      for t, f0 in overheads]
-            plain = [e for t, e in extra if not t.compiled]
-            comp = [e for t, e in extra if t.compiled]
-            # Tasks that did not compile give the plain overhead; those that did,
-            # that plus the compilation.
-            model.task_s = max(0.0, (weight * base.task_s + sum(plain)) / (weight + len(plain)))
+            # Tasks that did not compile give the writes per run (beyond the
+            # task's start); those that did, the compilation on top. The prior
+            # counts as one task in each.
+            plain = [(e - base.task_s) / len(t.runs) for t, e in extra if not t.compiled]
+            model.write_s = max(0.0, (base.write_s + sum(plain)) / (1 + len(plain)))
+            comp = [e - base.task_s - len(t.runs) * model.write_s
+                    for t, e in extra if t.compiled]
             if comp:
-                extra_c = [e - model.task_s for e in comp]
-                model.compile_s = max(0.0, (base.compile_s + sum(extra_c)) / (1 + len(extra_c)))
+                model.compile_s = max(0.0, (base.compile_s + sum(comp)) / (1 + len(comp)))
         return model

@@ -274,20 +274,22 @@ class BatchPlan:
         if task.elapsed is None:
             return est, None, 0.0
         f = min(1.0, max(0.0, task.fraction))
-        # The shakes' part of the estimate; the rest (start, compilation) comes first.
+        # The shakes' part of the estimate; the writes come after them, the
+        # start (and any compilation) before.
+        writes = len(task.group) * self.model.write_s
         shakes_part = max(1e-9, self.model.task_cost([r.params for r in task.group])
-                          - self.model.task_s)
-        overhead = max(0.0, est - shakes_part)
+                          - self.model.task_s - writes)
+        overhead = max(0.0, est - shakes_part - writes)
         if f == 0:  # nothing reported yet: still starting (compiling) or in shake 1
-            return shakes_part + max(0.0, overhead - task.elapsed), None, 0.0
+            return shakes_part + writes + max(0.0, overhead - task.elapsed), None, 0.0
         left = (1.0 - f) * shakes_part
         if task.rate is None or task.rate <= 0:
-            return left, None, 0.0
+            return left + writes, None, 0.0
         # Its own rate between reports (start and compilation left out), believed
         # more as the reports span more time.
         ratio = min(4.0, max(0.25, 1.0 / (task.rate * shakes_part)))
         w = min(1.0, task.span / 20.0)
-        return left * (1.0 + w * (ratio - 1.0)), ratio, w
+        return left * (1.0 + w * (ratio - 1.0)) + writes, ratio, w
 
     def eta(self, in_flight: Sequence[Running]) -> float:
         """Estimated seconds until the sweep ends: the tasks in flight (running,
