@@ -164,6 +164,11 @@ def test_eta_places_held_pieces_on_the_slot_that_frees_first() -> None:
     # (the machine is busier than when the model was fitted).
     both = p.eta([plan.Running(t, 30.0, 0.5, slow, 30.0) for t in p.first])
     assert both == pytest.approx(shakes_part + writes + 2 * sum(held[0::2]), rel=0.02)
+    # The next wave has just started and nothing has reported a rate yet: the
+    # speed last seen stays the guess, for the new tasks and what is held.
+    fresh = p.eta([plan.Running(t, 1.0, 0.0) for t in p.first])
+    starting = p.remaining(plan.Running(t, 1.0, 0.0))  # compilation included
+    assert fresh == pytest.approx(2 * starting + 2 * sum(held[0::2]), rel=0.02)
     # Queued (not started) tasks count whole.
     assert p.eta([plan.Running(t, None) for t in p.first]) == pytest.approx(eta, rel=0.01)
 

@@ -163,6 +163,10 @@ class BatchPlan:
         self.estimates: dict[str, float] = {}
         #: What the task `after` was last told of measured (None: nothing).
         self.last_measurement: TaskMeasurement | None = None
+        #: The running tasks' speed over the model's as last seen in their
+        #: reports: the ETA's guess while no running task has reported a rate
+        #: yet (just after a wave of tasks started).
+        self._speed = 1.0
         if self.auto:
             self._groups: dict[tuple, list[RunSpec]] = {}
             for run in todo:
@@ -301,11 +305,13 @@ class BatchPlan:
         # over the model's (the machine may be busier or quieter than when it was
         # fitted), as far as their reports are believed.
         w = sum(wt for _, r, wt in running if r is not None)
-        speed = 1.0
+        speed = self._speed
         if w > 0:
             mean = sum(wt * r for _, r, wt in running if r is not None) / w
-            speed = 1.0 + min(1.0, w) * (min(3.0, max(1 / 3, mean)) - 1.0)
-        free = [left for left, _, _ in running]
+            speed = speed + min(1.0, w) * (min(3.0, max(1 / 3, mean)) - speed)
+            self._speed = speed
+        # A running task without a rate yet is also taken at that speed.
+        free = [left if r is not None else left * speed for left, r, _ in running]
         free.sort()
         free = free[-self.slots:] if len(free) > self.slots else free
         free += [0.0] * (self.slots - len(free))
