@@ -143,6 +143,8 @@ def test_eta_places_held_pieces_on_the_slot_that_frees_first() -> None:
     # At the start: each slot's task, then 3 of the 6 held pieces per slot.
     eta = p.eta([plan.Running(t, 0.0, 0.0) for t in p.first])
     assert eta == pytest.approx(max(est) + sum(held[0::2]), rel=0.01)
+    # Queued (not started) tasks count whole.
+    assert p.eta([plan.Running(t, None) for t in p.first]) == pytest.approx(eta, rel=0.01)
     # A task that reports half of its shakes done has about half of its
     # shakes' part left (no rate between reports yet: the model's).
     t = p.first[0]
@@ -169,8 +171,6 @@ def test_eta_places_held_pieces_on_the_slot_that_frees_first() -> None:
     fresh = p.eta([plan.Running(t, 1.0, 0.0) for t in p.first])
     starting = p.remaining(plan.Running(t, 1.0, 0.0))  # compilation included
     assert fresh == pytest.approx(2 * starting + 2 * sum(held[0::2]), rel=0.02)
-    # Queued (not started) tasks count whole.
-    assert p.eta([plan.Running(t, None) for t in p.first]) == pytest.approx(eta, rel=0.01)
 
 
 def test_small_runs_stay_in_batches_one_piece_per_slot() -> None:
