@@ -71,6 +71,7 @@ nav:
       - The baselines' offset: results/offset/README.md
       - The offset's scripts: results/offset/scripts/README.md
   - Performance: performance.md
+  - Start-up of the default run: startup.md
   - API reference: api.md
   - Development:
       - How tiheap is built: architecture.md
