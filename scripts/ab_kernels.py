@@ -72,7 +72,7 @@ def main() -> int:
             step += 8
         flight.land_hops(s)
     nq0 = s.nq.to_numpy()
-    aval = (p.slope_c, p.slope_stop**2, p.beta, p.eta * p.avalanche_dt)
+    aval = KernelArgs.of(p).avalanche
 
     def run(mod):
         s.nq.from_numpy(nq0)

@@ -8,7 +8,8 @@ this working tree as it is) and timed in its own Python process through the
 public API only (Params, Simulation), which every revision has: shake 1
 (compilation included) is run untimed, then shakes 2..1+S are timed one by
 one. Rounds alternate A, B, A, B, ... so that a drift of the machine hits
-both. Prints the seconds per shake of each and their ratio per round, and
+both. Prints the seconds per shake of each and their ratio per round (and
+the same for the avalanche phase alone, with its sweeps per shake), and
 checks that both revisions ended with the same V (the model did not change;
 bits may differ between revisions that changed the order of operations).
 """
@@ -27,18 +28,28 @@ CHILD = r"""
 import json, sys, time
 from tiheap import backend
 backend.init("cpu", {threads})
+from tiheap import simulation
 from tiheap.params import Params
 from tiheap.simulation import Simulation
+relax, aval = simulation.relax, []
+def timed_relax(*a, **k):  # the avalanche phase of a shake (simulation.advance calls it)
+    t = time.perf_counter()
+    out = relax(*a, **k)
+    aval.append(time.perf_counter() - t)
+    return out
+simulation.relax = timed_relax
 sim = Simulation(Params(L={L}, gamma=10.0, seed=0, shakes={last}))
 sim.shake()
-times = []
+times, sweeps = [], []
+del aval[:]
 for _ in range({shakes}):
     t = time.perf_counter()
     rec = sim.shake()
     times.append(time.perf_counter() - t)
+    sweeps.append(rec.sweeps)
 import tiheap
-print(json.dumps({{"file": tiheap.__file__, "times": times, "V": rec.V,
-                  "steps": rec.flight_steps, "sweeps": rec.sweeps}}))
+print(json.dumps({{"file": tiheap.__file__, "times": times, "aval": aval, "V": rec.V,
+                  "steps": rec.flight_steps, "sweeps": sweeps}}))
 """
 
 
@@ -81,10 +92,15 @@ def main() -> int:
                 res = {n: time_tree(t, args.L, args.shakes, args.threads)
                        for n, t in trees.items()}
                 a, b = (sum(res[n]["times"]) / len(res[n]["times"]) for n in ("A", "B"))
-                print(f"round {rnd + 1}: A {a:.2f} s/shake ({res['A']['steps']} steps, "
-                      f"{res['A']['sweeps']} sweeps), B {b:.2f} s/shake ({res['B']['steps']} "
-                      f"steps, {res['B']['sweeps']} sweeps): B is {a / b:.2f}x A; final V "
-                      f"A {res['A']['V']:.6g}, B {res['B']['V']:.6g}", flush=True)
+                av, bv = (sum(res[n]["aval"]) / len(res[n]["aval"]) for n in ("A", "B"))
+                sa, sb = (sum(res[n]["sweeps"]) / len(res[n]["sweeps"]) for n in ("A", "B"))
+                print(f"round {rnd + 1}: A {a:.2f} s/shake ({res['A']['steps']} steps), "
+                      f"B {b:.2f} s/shake ({res['B']['steps']} steps): B is {a / b:.2f}x A; "
+                      f"avalanche A {av:.3f} s/shake ({sa:.0f} sweeps, "
+                      f"{av / sa / args.L**2 * 1e9:.2f} ns/site-sweep), B {bv:.3f} s/shake "
+                      f"({sb:.0f} sweeps, {bv / sb / args.L**2 * 1e9:.2f} ns/site-sweep): "
+                      f"B is {av / bv:.2f}x A; final V A {res['A']['V']:.6g}, "
+                      f"B {res['B']['V']:.6g}", flush=True)
         finally:
             for path in trees.values():
                 if path != repo:

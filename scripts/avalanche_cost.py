@@ -7,9 +7,9 @@ thread, one task per replica) and prints, per shake, the avalanche's sweeps
 and wall time per site-sweep; then, over the sweeps of the last shake, the
 fraction of faces steeper than the angle of repose (the faces with a flux)
 and the fraction of 8-, 16- and 64-site row segments that hold at least one
-such face. A vector loop computes the flux formula (a square root and a
-division per face) on a segment unless no face in it is steep, so the last
-fractions bound what skipping flat segments could save.
+such face. A vector loop computes the flux formula on a segment unless no
+face in it is steep, so the last fractions bound what skipping flat
+segments could save.
 """
 import os
 import sys
@@ -32,7 +32,7 @@ from tiheap.kernels.args import KernelArgs  # noqa: E402
 from tiheap.params import QUANTA_PER_GRAIN, Params  # noqa: E402
 
 p = Params(L=L, gamma=10.0, seed=1)
-sc = float(KernelArgs.of(p).avalanche[0])
+sc2 = float(KernelArgs.of(p).sc2)  # faces steeper than this carry flux
 s = st.State(L, 1)
 s.schedule = "replicas"
 s.set_replicas([p.seed], [p.gamma], [p.nbar], [p.delta])
@@ -87,7 +87,7 @@ last = max(i for i in range(1, len(snaps)) if (snaps[i] != snaps[i - 1]).any())
 steep, seg = [], {8: [], 16: [], 64: []}
 for q in snaps[:last]:
     for s2 in face_slopes2(q):
-        flux = s2 > sc * sc
+        flux = s2 > sc2
         steep.append(flux.mean())
         for w in seg:
             if L % w == 0:

@@ -66,7 +66,11 @@ def main(arch: str, out: str, given: str | None) -> None:
     avalanche.reset(st)
     avalanche.sweep_pair_sites(st, *a.avalanche)
     save("swept")
-    feed("flown")
+    # The whole relaxation from the flown state again, on both archs: a sweep's
+    # step depends on the sweep before, so relaxing on from "swept" would not
+    # be the same computation as relaxing from "flown".
+    for f in PHYS:
+        getattr(st, f).from_numpy((fed if fed is not None else d)[f"flown.{f}"])
     simulation.relax(st, p)
     save("relaxed")
     np.savez(out, **d)

@@ -19,7 +19,7 @@ obvious left-to-right reading is used and marked "order:" below.
 
 Scalar parameters reach the kernels as float32 kernel arguments converted
 from the float64 ``Params`` values (round to nearest); derived numbers
-(beta, tan(theta_c), the squared stop slope, eta * avalanche_dt, the most
+(beta, 3 beta, tan^2(theta_c), the squared stop slope, eta * avalanche_dt, the most
 RK4 steps of a flight) are formed in float64 first (docs/model.md,
 "Parameters as the kernels see them"). `kernel_args` derives them here from
 the parameters themselves, not from tiheap's ``KernelArgs.of`` or the
@@ -94,9 +94,10 @@ class Args:
     nu: np.float32
     dt: np.float32
     dt3: np.float32  # dt / 3, the float32 division (docs/model.md, Flight)
-    sc: np.float32
+    sc2: np.float32
     stop2: np.float32
     beta: np.float32
+    beta3: np.float32
     edt: np.float32
     max_sweeps: int
     max_steps: int
@@ -112,9 +113,10 @@ def kernel_args(p) -> Args:
         L=int(p.L), seed=int(p.seed),
         nbar=F(p.nbar), delta=F(p.delta), gamma=F(p.gamma), xi=F(p.xi),
         n0sq=F(p.n0sq), n1sq=F(p.n1sq), nu=F(p.nu), dt=F(p.dt), dt3=F(p.dt) / F(3.0),
-        sc=F(tan_c),
+        sc2=F(tan_c ** 2),  # flux where s^2 > tan^2(theta_c)
         stop2=F((tan_c * (1.0 + float(p.cutoff))) ** 2),  # (sc (1 + cutoff))^2
         beta=F(1.0 / tan_c ** 2),  # beta = 1 / tan^2(theta_c)
+        beta3=F(3.0 * (1.0 / tan_c ** 2)),  # 3 beta
         edt=F(float(p.eta) * float(p.avalanche_dt)),  # eta dtau
         max_sweeps=int(p.max_sweeps),
         max_steps=math.ceil(float(p.max_flight_time) / float(p.dt)),
@@ -403,16 +405,29 @@ def face_slopes2(nq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return sx, sy
 
 
-def face_quanta(dq: np.ndarray, s2: np.ndarray, a: Args) -> np.ndarray:
-    """Quanta moved toward the lower cell: sign(dq) trunc(c |dq|) where s^2 > sc^2."""
-    sc2 = a.sc * a.sc
-    steep = s2 > sc2
-    s2s = np.where(steep, s2, F(1.0))  # keep sqrt away from the flat faces
-    c = np.minimum(a.edt * (a.beta * s2s - F(1.0)),
-                   F(0.25) * (F(1.0) - a.sc / np.sqrt(s2s)))
-    q = (c * np.abs(dq).astype(np.float32)).astype(np.int64)  # truncation toward zero
+def face_quanta(dq: np.ndarray, s2: np.ndarray, edt: np.float32, a: Args) -> np.ndarray:
+    """Quanta moved toward the lower cell where s^2 > tan^2(theta_c):
+    sign(dq) min(round(c |dq|), |dq| // 4), c = min(edt (beta s^2 - 1), 1/4),
+    round(x) = (trunc(2 x) + 1) // 2 with 2 x = c (|dq| 2) in float32."""
+    adq = np.abs(dq)
+    c = np.minimum(edt * (a.beta * s2 - F(1.0)), F(0.25))
+    x2 = c * (adq.astype(np.float32) * F(2.0))
+    q = (np.trunc(x2).astype(np.int64) + 1) // 2
+    q = np.minimum(q, adq // 4)
     q = np.where(dq < 0, -q, q)
-    return np.where(steep, q, 0)
+    return np.where(s2 > a.sc2, q, 0)
+
+
+def step_of(m2: np.float32, a: Args) -> np.float32:
+    """eta dtau of a sweep whose previous input's steepest s^2 is m2:
+    2 eta avalanche_dt / max(3 beta m2 - 1, 2)."""
+    return (a.edt + a.edt) / max(a.beta3 * F(m2) - F(1.0), F(2.0))
+
+
+def steepest2(nq: np.ndarray) -> np.float32:
+    """The largest squared face slope of the lattice."""
+    sx, sy = face_slopes2(nq)
+    return F(max(sx.max(), sy.max()))
 
 
 def count_steep(nq: np.ndarray, p) -> int:
@@ -421,25 +436,32 @@ def count_steep(nq: np.ndarray, p) -> int:
     return int(np.count_nonzero(sx > a.stop2) + np.count_nonzero(sy > a.stop2))
 
 
-def sweep(nq: np.ndarray, p) -> tuple[np.ndarray, bool]:
-    """One Jacobi sweep in flux form; (new quanta, whether it was active)."""
+def sweep(nq: np.ndarray, p, m2_before: np.float32) -> tuple[np.ndarray, bool, np.float32]:
+    """One Jacobi sweep in flux form whose step follows `m2_before`, the steepest
+    s^2 of the previous sweep's input; (new quanta, whether it was active, the
+    steepest s^2 of this input)."""
     a = _args(p)
-    if count_steep(nq, a) == 0:
-        return nq.copy(), False
+    m2 = steepest2(nq)
+    if not m2 > a.stop2:
+        return nq.copy(), False, m2
+    edt = step_of(m2_before, a)
     sx, sy = face_slopes2(nq)
-    fx = face_quanta(np.roll(nq, -1, 0) - nq, sx, a)  # from (i+1,j) into (i,j)
-    fy = face_quanta(np.roll(nq, -1, 1) - nq, sy, a)  # from (i,j+1) into (i,j)
+    fx = face_quanta(np.roll(nq, -1, 0) - nq, sx, edt, a)  # from (i+1,j) into (i,j)
+    fy = face_quanta(np.roll(nq, -1, 1) - nq, sy, edt, a)  # from (i,j+1) into (i,j)
     gain = (fx - np.roll(fx, 1, 0)) + (fy - np.roll(fy, 1, 1))
-    return nq + gain, True
+    return nq + gain, True, m2
 
 
 def avalanche(nq: np.ndarray, p) -> tuple[np.ndarray, int]:
-    """Sweeps until no face is steeper than the stop slope; (quanta, sweeps done)."""
+    """Sweeps until no face is steeper than the stop slope; (quanta, sweeps done).
+    Sweep 0 steps from its own input's steepest slope, every later one from
+    its predecessor's input."""
     a = _args(p)
     nq = np.array(nq, dtype=np.int64)
+    m2_before = steepest2(nq)
     sweeps = 0
     while True:
-        nq, active = sweep(nq, a)
+        nq, active, m2_before = sweep(nq, a, m2_before)
         if not active:
             return nq, sweeps
         sweeps += 1

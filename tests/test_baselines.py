@@ -99,14 +99,21 @@ def test_avalanche_same_in_both_baselines(nb, scheme):
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
 
 
-def test_avalanche_adaptive_step_is_the_stability_bound():
+def test_avalanche_adaptive_step_is_tiheaps_rule():
+    """2 a / max(3 beta s^2 - 1, 2), a = eta avalanche_dt: the stability bound
+    1 / (4 eta (3 beta s^2 - 1)) at a = 1/8, 0.4 of it at the default 0.05."""
     from tiheap.baselines.common import avalanche_dtau
+    from tiheap.params import Params
 
     m = Model()
-    assert avalanche_dtau(m.stop2, m) == pytest.approx(0.1)  # capped near repose
-    s2 = 4.0  # a slope of 2: bound 1 / (4 eta (3 beta s^2 - 1))
-    assert avalanche_dtau(s2, m) == pytest.approx(1.0 / (4.0 * (3.0 * m.beta * s2 - 1.0)))
-    assert avalanche_dtau(s2, Model(avalanche="limited")) == pytest.approx(0.1)
+    assert m.avalanche_dt == Params().avalanche_dt  # the same numerics as tiheap
+    assert avalanche_dtau(m.sc2, m) == pytest.approx(0.05)  # at repose
+    s2 = 4.0  # a slope of 2
+    bound = 1.0 / (4.0 * (3.0 * m.beta * s2 - 1.0))
+    assert avalanche_dtau(s2, m) == pytest.approx(0.4 * bound)
+    assert avalanche_dtau(s2, Model(avalanche_dt=0.125)) == pytest.approx(bound)
+    assert avalanche_dtau(s2, Model(avalanche_dt=0.1)) == pytest.approx(0.8 * bound)
+    assert avalanche_dtau(s2, Model(avalanche="limited")) == pytest.approx(0.05)
 
 
 @pytest.mark.parametrize("factor, moves", [(0.95, False), (1.05, True)])

@@ -38,6 +38,9 @@ from tiheap.sweep.spec import params_hash, parse_spec, run_id
 HASH_DEFAULT_AT_C5B43DE = "e145bbde91"
 #   ... params_hash(Params(L=64, gamma=10.0, seed=3, shakes=60))
 HASH_SMALL_AT_C5B43DE = "12cc829f7c"
+#: c5b43de's default avalanche step (issue #26 halved it; the hash of the new
+#: default rightly differs, so that stores of the two numerics never mix).
+AT_C5B43DE = dict(avalanche_dt=0.1)
 
 NON_DEFAULT = [dict(hop_rounding="nearest"), dict(launch_hops=False),
                dict(hop_rounding="nearest", launch_hops=False)]
@@ -47,8 +50,9 @@ NON_DEFAULT = [dict(hop_rounding="nearest"), dict(launch_hops=False),
 
 
 def test_default_hash_and_params_toml_unchanged():
-    assert params_hash(Params()) == HASH_DEFAULT_AT_C5B43DE
-    p = Params(L=64, gamma=10.0, seed=3, shakes=60)
+    assert params_hash(Params(**AT_C5B43DE)) == HASH_DEFAULT_AT_C5B43DE
+    assert params_hash(Params()) != HASH_DEFAULT_AT_C5B43DE
+    p = Params(L=64, gamma=10.0, seed=3, shakes=60, **AT_C5B43DE)
     assert params_hash(p) == HASH_SMALL_AT_C5B43DE
     assert run_id(p, {"gamma": 10.0, "seed": 3}) == f"gamma=10_seed=3-{HASH_SMALL_AT_C5B43DE}"
     # Written explicitly at their defaults, the options change nothing either.
@@ -74,7 +78,7 @@ def test_non_default_option_is_hashed_and_written(kw, tmp_path):
 
 
 def test_hash_of_each_option_differs():
-    hashes = {params_hash(Params(**kw)) for kw in NON_DEFAULT}
+    hashes = {params_hash(Params(**kw, **AT_C5B43DE)) for kw in NON_DEFAULT}
     assert len(hashes) == len(NON_DEFAULT) and HASH_DEFAULT_AT_C5B43DE not in hashes
 
 
@@ -91,7 +95,7 @@ def test_bad_option_is_one_line(kw, needle):
 
 def test_hop_rounding_is_normalised():
     assert Params(hop_rounding=" Nearest") == Params(hop_rounding="nearest")
-    assert params_hash(Params(hop_rounding="TRUNCATE")) == HASH_DEFAULT_AT_C5B43DE
+    assert params_hash(Params(hop_rounding="TRUNCATE", **AT_C5B43DE)) == HASH_DEFAULT_AT_C5B43DE
 
 
 def test_cli_flags():

@@ -200,29 +200,40 @@ def test_landing_fraction_bitwise():
 @ti.kernel
 def _face_kernel(dq: ti.types.ndarray(dtype=ti.i32, ndim=1),
                  s2: ti.types.ndarray(dtype=ti.f32, ndim=1),
+                 m2: ti.types.ndarray(dtype=ti.f32, ndim=1),
                  q: ti.types.ndarray(dtype=ti.i32, ndim=1),
-                 sc: ti.f32, beta: ti.f32, edt: ti.f32):
-    sc2 = sc * sc
+                 sc2: ti.f32, beta: ti.f32, beta3: ti.f32, edt: ti.f32):
     for t in range(dq.shape[0]):
-        q[t] = avalanche.face_flux(dq[t], s2[t], sc, sc2, beta, edt)
+        q[t] = avalanche.face_flux(dq[t], s2[t], sc2, beta,
+                                   avalanche.step_of(m2[t], edt, beta3))
 
 
 def test_face_flux_bitwise():
-    """The flux formula on random faces, with |dq| up to 2^28 quanta so that
-    truncation resolves the last bits of c."""
+    """The flux formula and the step on random faces, with |dq| up to 2^28
+    quanta so that rounding resolves the last bits of c, and the previous
+    sweep's steepest slope anywhere from flat to 8 times the stable one."""
     p = small_params(8)
     a = KernelArgs.of(p)
     gen = np.random.default_rng(9)
     n = 20000
     dq = (gen.choice([-1, 1], n) * np.exp(gen.uniform(0, np.log(2.0**28), n))).astype(np.int64)
-    s2 = (a.sc * a.sc * np.exp(gen.uniform(-0.2, 6.0, n))).astype(np.float32)
+    s2 = (a.sc2 * np.exp(gen.uniform(-0.2, 6.0, n))).astype(np.float32)
+    # Mostly the stable case (the previous input at least as steep), some not.
+    m2 = (s2 * np.exp(gen.uniform(-2.0, 3.0, n))).astype(np.float32)
     q = np.zeros(n, np.int32)
-    _face_kernel(dq.astype(np.int32), s2, q, a.sc, a.beta, a.edt)
-    want = ref.face_quanta(dq, s2, a)
+    _face_kernel(dq.astype(np.int32), s2, m2, q, a.sc2, a.beta, a.beta3, a.edt)
+    want = np.array([ref.face_quanta(np.array([d]), np.array([x]), ref.step_of(m, a), a)[0]
+                     for d, x, m in zip(dq, s2, m2, strict=True)])
     np.testing.assert_array_equal(q, want)
-    assert np.all(np.abs(want) <= np.abs(dq) // 4)  # c <= 1/4
-    assert np.all(want[s2 <= a.sc * a.sc] == 0)
+    assert np.all(np.abs(want) <= np.abs(dq) // 4)  # the convex-combination clamp
+    assert np.all(want[s2 <= a.sc2] == 0)
     assert np.all(np.sign(want) * np.sign(dq) >= 0)  # downhill
+    # Where the step is stable (m2 >= s2) the clamp never bites, and the flux
+    # is c |dq| to the nearest quantum.
+    ok = (m2 >= s2) & (s2 > a.sc2)
+    c = np.array([ref.step_of(m, a) for m in m2[ok]], np.float64) * (
+        a.beta * s2[ok].astype(np.float64) - 1.0)
+    assert np.all(np.abs(np.abs(want[ok]) - c * np.abs(dq[ok])) <= 0.5 + 1e-6 * np.abs(dq[ok]))
 
 
 # ---- flight trajectory -----------------------------------------------------------
@@ -328,12 +339,13 @@ def test_avalanche_sweeps_bitwise(case, schedule, pooled_state):
     want = nq0.astype(np.int64)
     sweeps = 0
     pairs = 0
+    m2 = ref.steepest2(want)
     while True:
         _sweep_pair(s, p, 2 * pairs)
         pairs += 1
-        want, act1 = ref.sweep(want, p)
+        want, act1, m2 = ref.sweep(want, p, m2)
         active_second = ref.count_steep(want, p)
-        want, act2 = ref.sweep(want, p)
+        want, act2, m2 = ref.sweep(want, p, m2)
         sweeps += act1 + act2
         np.testing.assert_array_equal(simulation.current_quanta(s)[0], want,
                                       err_msg=f"pair {pairs}")

@@ -92,7 +92,8 @@ DOCS: dict[str, tuple[str, str]] = {
     "shakes": ("shakes", "number of shake cycles K"),
     "seed": ("1", "random seed (every random number derives from it)"),
     "dt": ("U0/g", "RK4 flight time step"),
-    "avalanche_dt": ("1/eta", "pseudo-time advanced by one avalanche sweep"),
+    "avalanche_dt": ("1/eta", "avalanche step scale: every sweep's pseudo-time step is "
+                     "proportional to it (about it near repose, less on steep faces)"),
     "max_sweeps": ("sweeps", "give up (error) if an avalanche needs more sweeps"),
     "max_flight_time": ("U0/g", "give up (error) if a flight phase lasts longer"),
     "hop_rounding": ("-", "hop offset from (R cos phi, R sin phi): \"truncate\" toward zero "
@@ -121,7 +122,7 @@ class Params:
     seed: int = 0
     # Numerical parameters (docs/model.md, "Numerical method").
     dt: float = 0.04  # chosen by scripts/step_convergence.py (docs/model.md)
-    avalanche_dt: float = 0.1
+    avalanche_dt: float = 0.05  # converged: scripts/step_convergence.py (docs/model.md)
     max_sweeps: int = 1_000_000
     max_flight_time: float = 1.0e4
     # Model options: readings MODEL.md leaves open (OPTION_DEFAULTS; docs/model.md).

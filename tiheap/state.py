@@ -74,13 +74,13 @@ class State:
             self.skip_rest = ti.field(ti.i32, ())  # 1: skip resting blocks (same bits)
             self.skip_rest[None] = 1
             # The avalanche's rows: quanta and densities of three rows (padded),
-            # x-face fluxes of two rows, y-face fluxes of one; steep flags per
-            # block for the last two sweeps.
+            # x-face fluxes of two rows, y-face fluxes of one; per block, the
+            # steepest squared face slope (float32 bits) of the last two sweeps' inputs.
             self.av_q = ti.field(ti.i32, (R, nb, 4, L + 2))
             self.av_n = ti.field(ti.f32, (R, nb, 4, L + 2))
             self.av_fx = ti.field(ti.i32, (R, nb, 2, L))
             self.av_fy = ti.field(ti.i32, (R, nb, L + 2))
-            self.av_steep = ti.field(ti.i32, (R, 2, nb))
+            self.av_m2 = ti.field(ti.i32, (R, 2, nb))
         # Per-row counters: each stays far below 2^31 even at L = 46340, and
         # summing rows on the host in int64 never overflows.
         rows = (R, L)
@@ -109,6 +109,9 @@ class State:
         self.relaxed = ti.field(ti.i32, R)  # 1 once a sweep found no steep face
         self.sweeps = ti.field(ti.i32, R)  # avalanche sweeps done this shake
         self.final_in_nq2 = ti.field(ti.i32, R)  # 1: relaxed with its result in nq2
+        # Steepest squared face slope (float32 bits) of the last two sweeps' inputs,
+        # by parity: each sweep's step comes from the one before (kernels/avalanche.py).
+        self.av_m2bits = ti.field(ti.i32, (R, 2))
         # Batch totals the host polls (one scalar read per check, not R).
         self.flying_total = ti.field(ti.i32, ())
         self.unrelaxed = ti.field(ti.i32, ())
@@ -269,10 +272,11 @@ def estimate_nbytes(L: int, R: int = 1, site_parallel: bool = False,
                                + 4 * L  # ring_fly
                                + 1 + 2 * 3 + 3  # block_flying, blk_fly, blk_clean/work/skip
                                + 2 * 4 * padded  # av_q, av_n
-                               + 2 * L + padded + 2)  # av_fx, av_fy, av_steep
+                               + 2 * L + padded + 2)  # av_fx, av_fy, av_m2
         total += 4  # skip_rest
     total += R * L * (5 * 4 + 2 * 8)  # the row counters: 5 of i32, row_mass and row_n2 f64
     total += R * 14 * 4  # the per-replica fields, 4 bytes each
+    total += R * 2 * 4  # av_m2bits
     total += 4 * 4  # the batch totals and model options: flying_total ... launch_still
     return total
 

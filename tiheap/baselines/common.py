@@ -25,17 +25,14 @@ class Model:
     `avalanche` chooses the relaxation scheme (both explicit, in flux form):
 
     * "adaptive" (default): explicit Euler of dn/dtau = -div J with the
-      step of `avalanche_dtau` (from the steepest face, capped at
-      eta * avalanche_dt). It follows the continuum flow: halving the step
-      changes ln V after a shake by < 0.001.
-    * "limited": tiheap's scheme, a fixed eta dtau = eta * avalanche_dt and
-      the per-face fraction c = min(eta dtau (beta s^2 - 1),
-      0.25 (1 - tan(theta_c) / s)). Steep faces move less than the
-      continuum flux says, which changes where relaxation stops: ln V after
-      one shake (L = 32, gamma = 10, the same 64 flights) is
-      0.0136 +- 0.0006 lower than with "adaptive". tiheap agrees with
-      "limited" at every k <= 20 and with "adaptive" except at k = 1, 2
-      (see `agreement`).
+      step of `avalanche_dtau` (from the steepest face, scaled by
+      eta * avalanche_dt): tiheap's step rule since issue #26.
+    * "limited": the scheme tiheap used before issue #26, a fixed
+      eta dtau = eta * avalanche_dt and the per-face fraction
+      c = min(eta dtau (beta s^2 - 1), 0.25 (1 - tan(theta_c) / s)). Steep
+      faces move less than the continuum flux says, which changes where
+      relaxation stops: ln V after one shake (L = 32, gamma = 10) was
+      0.0134 lower than the continuum limit (docs/model.md).
     """
 
     xi: float = 5.959
@@ -47,7 +44,7 @@ class Model:
     n1sq: float = 2.0 / 3.0
     dt: float = 0.04  # tiheap's Params.dt
     avalanche: str = "adaptive"  # or "limited" (tiheap's scheme)
-    avalanche_dt: float = 0.1  # cap on dtau ("adaptive"), the fixed dtau ("limited")
+    avalanche_dt: float = 0.05  # tiheap's; scale of dtau ("adaptive"), fixed dtau ("limited")
     max_sweeps: int = 1_000_000
     max_flight_time: float = 1.0e4
 
@@ -100,18 +97,18 @@ def avalanche_dtau(s2max: float, m: Model) -> float:
 
     The flux J = -eta (beta s^2 - 1) grad n has, along the face normal, the
     tangent diffusivity D = dJ/d|grad n| = eta (3 beta s^2 - 1); an explicit
-    5-point sweep is stable for dtau <= 1 / (4 D). Taking D at the steepest
-    face bounds it everywhere, and every face then moves a fraction
-    c = eta dtau (beta s^2 - 1) < 1/12 of its density difference, so a cell
-    gives away at most a third of what it holds (n >= 0 with no separate
-    outflow limiter) and no face overshoots the angle of repose. At the angle
-    of repose the bound is eta dtau = 1/8; it is capped at
-    eta * `avalanche_dt` (0.1, tiheap's fixed sweep) so the last, slow,
-    near-critical sweeps advance as far as tiheap's.
+    5-point sweep is stable for dtau <= 1 / (4 D). The step is tiheap's
+    (kernels/avalanche.py): eta dtau = 2 a / max(3 beta s2max - 1, 2) with
+    a = eta * `avalanche_dt`, which is that bound at a = 1/8 and 0.4 of it at
+    the default 0.05, and about a near repose; halving avalanche_dt halves
+    every step. (tiheap takes s2max of the previous sweep's input; here it is
+    this sweep's.) Every face then moves a fraction c < 1/12 of its density
+    difference, so a cell gives away at most a third of what it holds (n >= 0
+    with no separate outflow limiter).
     """
     if m.avalanche == "limited":
         return m.eta * m.avalanche_dt
-    return min(m.eta * m.avalanche_dt, 1.0 / (4.0 * (3.0 * m.beta * s2max - 1.0)))
+    return 2.0 * m.eta * m.avalanche_dt / max(3.0 * m.beta * s2max - 1.0, 2.0)
 
 
 def initial_layer(rng_random: Callable[[tuple[int, int]], np.ndarray], L: int, nbar: float,

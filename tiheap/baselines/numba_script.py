@@ -492,9 +492,9 @@ def _avalanche(n, buf, work, beta, sc, stop2, edt_max, limited, max_sweeps):
         if sweeps >= max_sweeps:
             sweeps = -1
             break
-        # common.avalanche_dtau: eta dtau from the steepest face, capped
+        # common.avalanche_dtau: eta dtau from the steepest face
         # ("limited": the faces apply the fixed eta dtau themselves)
-        edt = 1.0 if limited else min(edt_max, 1.0 / (4.0 * (3.0 * beta * s2max - 1.0)))
+        edt = 1.0 if limited else 2.0 * edt_max / max(3.0 * beta * s2max - 1.0, 2.0)
         s2max = _sweep(a, b, work, edt, beta, sc, lim_edt)
         a, b = b, a
         sweeps += 1
