@@ -320,9 +320,10 @@ def test_bench_reference_L_is_accepted_and_does_nothing(flag, monkeypatch, capsy
     err = capsys.readouterr().err
     assert seen == [None]
     notice = [line for line in err.splitlines() if "--reference-L" in line]
-    assert notice == (["tiheap bench: --reference-L is deprecated and does nothing (the "
-                       "reference check is tests/test_bench_reference.py)"]
-                      if flag[-1:] == ["32"] else [])
+    assert len(notice) == (1 if flag[-1:] == ["32"] else 0)
+    for line in notice:  # a DeprecationWarning, shown, that names the replacement
+        assert "DeprecationWarning: tiheap bench: --reference-L is deprecated and does " \
+            "nothing (the reference check is tests/test_bench_reference.py)" in line
     with pytest.raises(SystemExit):
         cli.main(["bench", "--help"])
     assert "deprecated, does nothing" in " ".join(capsys.readouterr().out.split())

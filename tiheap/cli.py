@@ -430,8 +430,13 @@ def main(argv: list[str] | None = None) -> int:
             if args.threads is not None and min(args.threads) < 1 or args.agreement_seeds < 0:
                 raise UserError("bench needs --threads >= 1 and --agreement-seeds >= 0")
             if args.reference_L:  # 0 asked to skip the comparison: what now always happens
-                print("tiheap bench: --reference-L is deprecated and does nothing (the "
-                      "reference check is tests/test_bench_reference.py)", file=sys.stderr)
+                import warnings
+
+                with warnings.catch_warnings():  # shown: Python hides these outside __main__
+                    warnings.simplefilter("always", DeprecationWarning)
+                    warnings.warn("tiheap bench: --reference-L is deprecated and does nothing "
+                                  "(the reference check is tests/test_bench_reference.py)",
+                                  DeprecationWarning, stacklevel=1)
             from .bench import run_bench  # its baselines are not a run's business
 
             run_bench(args.L, args.shakes, args.repeats, args.arch, args.threads,
