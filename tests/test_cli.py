@@ -316,14 +316,18 @@ def test_bench_reference_L_is_accepted_and_does_nothing(flag, monkeypatch, capsy
     seen = []
     # cli imports run_bench from tiheap.bench when the command is bench (745a822).
     monkeypatch.setattr(bench, "run_bench", lambda *a, **k: seen.append(a[5]))
-    assert cli.main(["bench", "--L", "8", *flag]) == 0
-    err = capsys.readouterr().err
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        assert cli.main(["bench", "--L", "8", *flag]) == 0
     assert seen == [None]
-    notice = [line for line in err.splitlines() if "--reference-L" in line]
-    assert len(notice) == (1 if flag[-1:] == ["32"] else 0)
-    for line in notice:  # a DeprecationWarning, shown, that names the replacement
-        assert "DeprecationWarning: tiheap bench: --reference-L is deprecated and does " \
-            "nothing (the reference check is tests/test_bench_reference.py)" in line
+    notice = [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)
+              and "--reference-L" in str(w.message)]
+    # A DeprecationWarning that names the replacement (shown on stderr in a real
+    # run: test_bench_runs_and_checks_its_comparisons).
+    assert notice == (["tiheap bench: --reference-L is deprecated and does nothing (the "
+                       "reference check is tests/test_bench_reference.py)"]
+                      if flag[-1:] == ["32"] else [])
     with pytest.raises(SystemExit):
         cli.main(["bench", "--help"])
     assert "deprecated, does nothing" in " ".join(capsys.readouterr().out.split())
