@@ -12,6 +12,11 @@ from pathlib import Path
 import imageio.v3 as iio
 import pytest
 
+# `reproduce --quick` end to end is a study (Dask, 11 figures, about 2.5 min of the
+# default suite's 11 on 2 cores after issue #26 doubled the avalanche sweeps):
+# it runs with `pytest -m slow`, so that the default suite stays within budget.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ["fig1_morphology", "fig2_depinning", "fig3_coarsening", "fig4_growth_exponent",
            "fig5_onset", "fig6_predictability", "fig7_onset_distribution",
