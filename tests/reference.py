@@ -424,9 +424,10 @@ def step_of(m2: np.float32, a: Args) -> np.float32:
     return (a.edt + a.edt) / max(a.beta3 * F(m2) - F(1.0), F(2.0))
 
 
-def steepest2(nq: np.ndarray) -> np.float32:
-    """The largest squared face slope of the lattice."""
-    sx, sy = face_slopes2(nq)
+def steepest2(nq: np.ndarray, slopes=None) -> np.float32:
+    """The largest squared face slope of the lattice (of `slopes`, its
+    face_slopes2, when given)."""
+    sx, sy = slopes if slopes is not None else face_slopes2(nq)
     return F(max(sx.max(), sy.max()))
 
 
@@ -441,11 +442,11 @@ def sweep(nq: np.ndarray, p, m2_before: np.float32) -> tuple[np.ndarray, bool, n
     s^2 of the previous sweep's input; (new quanta, whether it was active, the
     steepest s^2 of this input)."""
     a = _args(p)
-    m2 = steepest2(nq)
+    sx, sy = face_slopes2(nq)
+    m2 = steepest2(nq, (sx, sy))
     if not m2 > a.stop2:
         return nq.copy(), False, m2
     edt = step_of(m2_before, a)
-    sx, sy = face_slopes2(nq)
     fx = face_quanta(np.roll(nq, -1, 0) - nq, sx, edt, a)  # from (i+1,j) into (i,j)
     fy = face_quanta(np.roll(nq, -1, 1) - nq, sy, edt, a)  # from (i,j+1) into (i,j)
     gain = (fx - np.roll(fx, 1, 0)) + (fy - np.roll(fy, 1, 1))
