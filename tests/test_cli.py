@@ -341,3 +341,51 @@ def test_resume_defaults_to_the_arch_the_run_used(tmp_path):
     (tmp_path / "params.toml").write_text('L = 16\n[run]\narch = "gpu"\narch_used = "vulkan"\n')
     assert _previous_run_options(tmp_path)["arch_used"] == "vulkan"
     assert _previous_run_options(tmp_path / "nowhere") == {}
+
+
+@pytest.mark.parametrize("progress, lines", [(None, True), (False, False)])
+def test_reproduce_says_its_parts_in_a_log(progress, lines, tmp_path, monkeypatch, capsys):
+    """reproduce --preset study runs for hours, usually under nohup: the CLI passes
+    progress=None, so a log (not a terminal) gets a line as each part starts and
+    ends, and the sweeps their per-run lines; progress=False stays silent. (It
+    passed stderr.isatty(), and a log showed nothing for hours.)"""
+    from tiheap import cli
+    from tiheap.experiments import figures
+    from tiheap.experiments import reproduce as rp
+
+    seen = []
+    monkeypatch.setattr(rp, "reproduce", lambda *a, **k: seen.append(k["progress"])
+                        or rp.Report(sizes={}, version="", results={"mode": "quick"}))
+    assert cli.main(["reproduce", "--quick", "--out", str(tmp_path / "cli")]) == 0
+    assert seen == [None]
+    monkeypatch.undo()
+
+    class _NoClient:
+        def __init__(self, *a):
+            pass
+
+        def __enter__(self):
+            return None
+
+        def __exit__(self, *exc):
+            return None
+
+    def part(name):
+        def skip(ctx):
+            return None
+        skip.__name__ = name  # the part's label is its function's name
+        return skip
+
+    for name in ("_morphology", "_coarsening", "_structure", "_onset", "_depinning"):
+        monkeypatch.setattr(rp, name, part(name))
+    monkeypatch.setattr(rp, "_client", _NoClient)
+    monkeypatch.setattr(figures, "draw_all", lambda out, report: None)
+    monkeypatch.setattr(rp, "write_report", lambda out, report, doc: None)
+    capsys.readouterr()
+    rp.reproduce(tmp_path / "out", quick=True, progress=progress)
+    err = capsys.readouterr().err
+    if lines:
+        assert "tiheap reproduce: part 1 of 5, morphology" in err
+        assert "tiheap reproduce: depinning done in 0 s" in err
+    else:
+        assert "tiheap reproduce" not in err

@@ -407,13 +407,13 @@ def main(argv: list[str] | None = None) -> int:
                                      verify_L=args.verify_L, verify_seeds=args.verify_seeds,
                                      verify_shakes=args.verify_shakes,
                                      verify_gammas=args.verify_gammas, workers=args.workers,
-                                     n_boot=args.boot, progress=sys.stderr.isatty())
+                                     n_boot=args.boot, progress=None)
         if args.command == "reproduce":
             from .experiments.reproduce import reproduce
 
             rep = reproduce(args.out, quick=args.quick, preset=args.preset, workers=args.workers,
                             readings={"nbar": args.nbar, "xi": args.xi},
-                            scheduler=args.scheduler, progress=sys.stderr.isatty())
+                            scheduler=args.scheduler, progress=None)
             print(f"tiheap reproduce ({rep.results['mode']}): figures and report in "
                   f"{args.out}/ ({sum(rep.wall_s.values()):.0f} s)")
             return 0

@@ -38,6 +38,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -145,9 +146,13 @@ class Report:
 
 
 def reproduce(out: Path, quick: bool = False, workers: int | None = None,
-              scheduler: str | None = None, progress: bool = True,
+              scheduler: str | None = None, progress: bool | str | None = True,
               preset: str | None = None, readings: dict[str, float] | None = None) -> Report:
     """Run every part, write the figures, report.md and report.json into `out`.
+
+    progress: as run_sweep's (True or None: a bar on a terminal, a line per run in
+    a log; False: nothing); unless it is off, each part also says when it starts
+    and ends, on stderr, since the study preset runs for hours.
 
     readings: model parameters the text leaves open (``nbar``, ``xi``) for every
     run; nbar is not applied to the depinning scan, whose axis it is. Stores
@@ -170,6 +175,12 @@ def reproduce(out: Path, quick: bool = False, workers: int | None = None,
         raise UserError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
     sizes = SIZES[name]
     out = Path(out)
+    quiet = progress is False or progress == "none"
+
+    def say(line: str) -> None:
+        if not quiet:
+            print(line, file=sys.stderr, flush=True)
+
     (out / "stores").mkdir(parents=True, exist_ok=True)
     report = Report(sizes=asdict(sizes), version=__version__)
     report.results["mode"] = name
@@ -177,10 +188,14 @@ def reproduce(out: Path, quick: bool = False, workers: int | None = None,
     report.results["readings"] = {k: readings.get(k, getattr(Params(), k)) for k in READINGS}
     with dask.config.set(DASK_CONFIG), _client(workers, scheduler) as client:
         ctx = _Ctx(out, sizes, client, progress, report, readings)
-        for part in (_morphology, _coarsening, _structure, _onset, _depinning):
+        parts = (_morphology, _coarsening, _structure, _onset, _depinning)
+        for i, part in enumerate(parts, 1):
             t = time.perf_counter()
+            label = part.__name__.strip("_")
+            say(f"tiheap reproduce: part {i} of {len(parts)}, {label}")
             part(ctx)
-            report.wall_s[part.__name__.strip("_")] = time.perf_counter() - t
+            report.wall_s[label] = time.perf_counter() - t
+            say(f"tiheap reproduce: {label} done in {report.wall_s[label]:.0f} s")
     t = time.perf_counter()
     figures.draw_all(out, report)
     report.wall_s["figures"] = time.perf_counter() - t
@@ -193,7 +208,7 @@ class _Ctx:
     out: Path
     sizes: Sizes
     client: Any
-    progress: bool
+    progress: bool | str | None
     report: Report
     readings: dict[str, float] = field(default_factory=dict)
 
