@@ -389,3 +389,55 @@ def test_reproduce_says_its_parts_in_a_log(progress, lines, tmp_path, monkeypatc
         assert "tiheap reproduce: depinning done in 0 s" in err
     else:
         assert "tiheap reproduce" not in err
+
+
+def test_reproduce_parts_runs_those_and_says_the_report_is_partial(tmp_path, monkeypatch,
+                                                                    capsys):
+    """--parts runs a subset in the canonical order (a study's analysis can be redone,
+    or its cheap parts run, without the rest), the report says which parts it holds,
+    and a wrong part is one line with exit 2."""
+    from tiheap import cli
+    from tiheap.experiments import reproduce as rp
+
+    ran = []
+
+    def part(name):
+        def record(ctx):
+            ran.append(name)
+        record.__name__ = name
+        return record
+
+    for name in ("_morphology", "_coarsening", "_structure", "_onset", "_depinning"):
+        monkeypatch.setattr(rp, name, part(name))
+
+    class _NoClient:
+        def __init__(self, *a):
+            pass
+
+        def __enter__(self):
+            return None
+
+        def __exit__(self, *exc):
+            return None
+
+    monkeypatch.setattr(rp, "_client", _NoClient)
+    out = tmp_path / "out"
+    assert cli.main(["reproduce", "--quick", "--out", str(out), "--parts", "onset",
+                     "morphology"]) == 0
+    assert ran == ["_morphology", "_onset"]
+    text = (out / "report.md").read_text()
+    assert ("**A partial report**: parts morphology, onset only; not run: coarsening, "
+            "structure, depinning") in text
+    ran.clear()
+    rp.reproduce(tmp_path / "all", quick=True, progress=False)
+    assert ran == ["_morphology", "_coarsening", "_structure", "_onset", "_depinning"]
+    assert "partial" not in (tmp_path / "all" / "report.md").read_text()
+    capsys.readouterr()
+    for bad, needle in ((["structure"], "reads the morphology"),
+                        (["onsets"], "unknown part 'onsets'")):
+        ran.clear()
+        assert cli.main(["reproduce", "--quick", "--out", str(tmp_path / "x"),
+                         "--parts", *bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and needle in err[0], err
+        assert ran == []

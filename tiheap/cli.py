@@ -186,6 +186,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--xi", type=_number(float), default=None,
                     help=f"the hop-range scale for every run (lattice units; default "
                     f"{defaults.xi:g}, grains of 1 mm)")
+    rp.add_argument("--parts", nargs="+", default=None, metavar="PART",
+                    help="run and report only these parts (morphology, coarsening, "
+                    "structure, onset, depinning; structure needs the first two): the "
+                    "report then says which parts it holds (default: all)")
 
     add_sweep_parser(sub)
     add_verify_parser(sub)
@@ -413,7 +417,7 @@ def main(argv: list[str] | None = None) -> int:
 
             rep = reproduce(args.out, quick=args.quick, preset=args.preset, workers=args.workers,
                             readings={"nbar": args.nbar, "xi": args.xi},
-                            scheduler=args.scheduler, progress=None)
+                            scheduler=args.scheduler, progress=None, parts=args.parts)
             print(f"tiheap reproduce ({rep.results['mode']}): figures and report in "
                   f"{args.out}/ ({sum(rep.wall_s.values()):.0f} s)")
             return 0

@@ -103,8 +103,11 @@ def write_report(out: Path, rep, definitions: str) -> None:
              "breaks it): at nbar = 1 the z slope is 0.57, 0.34, 0.16 for grains of "
              "0.5, 1, 2 mm, and 0.63, 0.34, 0.15 for nbar = 0.8, 1, 1.25 at 1 mm; "
              "gamma_c exists below gamma = 20 only for thin layers (nbar <= 0.8 at 1 mm).",
-             "",
-             "## Answers", "", "| question | answer | definition |", "| --- | --- | --- |"]
+             ""]
+    if r.get("parts_not_run"):
+        lines += [f"**A partial report**: parts {', '.join(r['parts'])} only; not run: "
+                  f"{', '.join(r['parts_not_run'])}, so their answers are absent.", ""]
+    lines += ["## Answers", "", "| question | answer | definition |", "| --- | --- | --- |"]
     lines += [f"| {q} | {a} | {d} |" for q, a, d in answers(r)]
     lines.append("")
     m = r.get("morphology")

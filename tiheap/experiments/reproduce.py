@@ -73,6 +73,8 @@ COARSENING_GAMMAS = (6.0, 8.0, 10.0, 12.0, 14.0)
 ONSET_GAMMAS = tuple(float(g) for g in range(10, 21))
 DEPINNING_NBAR = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0)
 PRESETS = ("quick", "study")
+#: The parts, in the order they run; `--parts` picks some of them.
+PARTS = ("morphology", "coarsening", "structure", "onset", "depinning")
 #: Sub-ranges of nbar for the depinning slope (thin, few-layer, thick layers).
 DEPINNING_SUBRANGES = ((0.0, 1.0), (1.0, 3.0), (3.0, math.inf))
 
@@ -147,8 +149,14 @@ class Report:
 
 def reproduce(out: Path, quick: bool = False, workers: int | None = None,
               scheduler: str | None = None, progress: bool | str | None = True,
-              preset: str | None = None, readings: dict[str, float] | None = None) -> Report:
-    """Run every part, write the figures, report.md and report.json into `out`.
+              preset: str | None = None, readings: dict[str, float] | None = None,
+              parts: list[str] | tuple[str, ...] | None = None) -> Report:
+    """Run every part (or those in `parts`, from `PARTS`), write the figures,
+    report.md and report.json into `out`.
+
+    parts: a subset runs in PARTS's order and the report says which parts it
+    holds; "structure" reads the morphology and study-L coarsening stores, so it
+    needs those two parts with it.
 
     progress: as run_sweep's (True or None: a bar on a terminal, a line per run in
     a log; False: nothing); unless it is off, each part also says when it starts
@@ -174,6 +182,7 @@ def reproduce(out: Path, quick: bool = False, workers: int | None = None,
     if name not in SIZES:
         raise UserError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
     sizes = SIZES[name]
+    chosen = _check_parts(parts)
     out = Path(out)
     quiet = progress is False or progress == "none"
 
@@ -184,11 +193,15 @@ def reproduce(out: Path, quick: bool = False, workers: int | None = None,
     (out / "stores").mkdir(parents=True, exist_ok=True)
     report = Report(sizes=asdict(sizes), version=__version__)
     report.results["mode"] = name
+    report.results["parts"] = list(chosen)
+    report.results["parts_not_run"] = [p for p in PARTS if p not in chosen]
     readings = _check_readings(readings or {})
     report.results["readings"] = {k: readings.get(k, getattr(Params(), k)) for k in READINGS}
     with dask.config.set(DASK_CONFIG), _client(workers, scheduler) as client:
         ctx = _Ctx(out, sizes, client, progress, report, readings)
-        parts = (_morphology, _coarsening, _structure, _onset, _depinning)
+        by_name = {"morphology": _morphology, "coarsening": _coarsening,
+                   "structure": _structure, "onset": _onset, "depinning": _depinning}
+        parts = [by_name[p] for p in chosen]
         for i, part in enumerate(parts, 1):
             t = time.perf_counter()
             label = part.__name__.strip("_")
@@ -201,6 +214,20 @@ def reproduce(out: Path, quick: bool = False, workers: int | None = None,
     report.wall_s["figures"] = time.perf_counter() - t
     write_report(out, report, __doc__ or "")
     return report
+
+
+def _check_parts(parts: list[str] | tuple[str, ...] | None) -> tuple[str, ...]:
+    """The parts to run, in PARTS's order; a user's mistake is one line."""
+    if parts is None:
+        return PARTS
+    wrong = [p for p in parts if p not in PARTS]
+    if wrong or not parts:
+        raise UserError(f"unknown part {', '.join(map(repr, wrong))}; choose from "
+                        f"{', '.join(PARTS)}" if wrong else "give at least one part")
+    if "structure" in parts and not {"morphology", "coarsening"} <= set(parts):
+        raise UserError("the part 'structure' reads the morphology and coarsening stores: "
+                        "give --parts morphology coarsening structure")
+    return tuple(p for p in PARTS if p in parts)
 
 
 @dataclass
