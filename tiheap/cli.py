@@ -174,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "same as --preset quick")
     rp.add_argument("--preset", choices=("quick", "study"), default=None,
                     help="sizes: 'study' (the default: the finite-size study's L = 64..512, "
-                    "about 1.6 h measured on 2 cores) or 'quick'")
+                    "about 3 h on 2 cores) or 'quick'")
     rp.add_argument("--out", type=Path, default=Path("reproduce"), help="output directory")
     rp.add_argument("--workers", type=_number(int), default=None,
                     help="workers of the embedded local cluster (default: one per core)")

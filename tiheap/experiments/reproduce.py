@@ -131,7 +131,8 @@ QUICK = Sizes(preset="quick", morph_L=32, coarse_Ls=(16, 24), coarse_shakes=(30,
               depin_nbar=(1.0, 2.0), depin_tol=0.15, coarse_gammas=(6.0, 10.0, 14.0),
               onset_gammas=(5.0, 6.0, 8.0, 10.0), n_boot=30)
 #: Sizes from the finite-size study of docs/results/answers.md. Wall time on a
-#: 2-core machine: about 1.6 h measured (most of it L = 256 and 512; that page).
+#: 2-core machine: about 3 h with the converged avalanche of issue #26 (1.6 h
+#: before it), most of it L = 256 and 512; that page has each part's time.
 STUDY = Sizes(preset="study", morph_L=128, coarse_Ls=(64, 128, 256, 512),
               coarse_shakes=(300, 200, 150, 100), coarse_seeds=(10, 10, 10, 10), study_L=512,
               fs_seeds=4, onset_L=128, onset_shakes=80, onset_seeds=20, depin_L=64,
