@@ -65,7 +65,8 @@ nav:
       - Coarsening observables: coarsening.md
   - Results:
       - The six answers: results/answers.md
-      - The full report: results/answers/report.md
+      - The report (questions 1, 2, 6): results/answers/report.md
+      - The earlier avalanche's report: results/answers/pre26/report.md
       - The answers over the readings: results/map/README.md
       - The map's table: results/map/map.md
       - The baselines' offset: results/offset/README.md
