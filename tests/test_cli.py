@@ -379,6 +379,7 @@ def test_reproduce_says_its_parts_in_a_log(progress, lines, tmp_path, monkeypatc
     for name in ("_morphology", "_coarsening", "_structure", "_onset", "_depinning"):
         monkeypatch.setattr(rp, name, part(name))
     monkeypatch.setattr(rp, "_client", _NoClient)
+    monkeypatch.setattr(rp._Ctx, "sweep", lambda self, *spec: None)
     monkeypatch.setattr(figures, "draw_all", lambda out, report: None)
     monkeypatch.setattr(rp, "write_report", lambda out, report, doc: None)
     capsys.readouterr()
@@ -386,6 +387,7 @@ def test_reproduce_says_its_parts_in_a_log(progress, lines, tmp_path, monkeypatc
     err = capsys.readouterr().err
     if lines:
         assert "tiheap reproduce: part 1 of 5, morphology" in err
+        assert "tiheap reproduce: sweep 1 of 4, morphology (every sweep runs before" in err
         assert "tiheap reproduce: depinning done in 0 s" in err
     else:
         assert "tiheap reproduce" not in err
@@ -407,6 +409,10 @@ def test_reproduce_parts_runs_those_and_says_the_report_is_partial(tmp_path, mon
         record.__name__ = name
         return record
 
+    # Every fixed sweep of the chosen parts runs before any part fits (the workers
+    # would wait minutes per fit otherwise).
+    monkeypatch.setattr(rp._Ctx, "sweep", lambda self, name, *rest: ran.append(name))
+
     for name in ("_morphology", "_coarsening", "_structure", "_onset", "_depinning"):
         monkeypatch.setattr(rp, name, part(name))
 
@@ -424,13 +430,14 @@ def test_reproduce_parts_runs_those_and_says_the_report_is_partial(tmp_path, mon
     out = tmp_path / "out"
     assert cli.main(["reproduce", "--quick", "--out", str(out), "--parts", "onset",
                      "morphology"]) == 0
-    assert ran == ["_morphology", "_onset"]
+    assert ran == ["morphology", "onset_L24", "_morphology", "_onset"]
     text = (out / "report.md").read_text()
     assert ("**A partial report**: parts morphology, onset only; not run: coarsening, "
             "structure, depinning") in text
     ran.clear()
     rp.reproduce(tmp_path / "all", quick=True, progress=False)
-    assert ran == ["_morphology", "_coarsening", "_structure", "_onset", "_depinning"]
+    assert ran == ["morphology", "coarsening_L16", "coarsening_L24", "onset_L24",
+                   "_morphology", "_coarsening", "_structure", "_onset", "_depinning"]
     assert "partial" not in (tmp_path / "all" / "report.md").read_text()
     capsys.readouterr()
     for bad, needle in ((["structure"], "reads the morphology"),

@@ -203,6 +203,16 @@ def reproduce(out: Path, quick: bool = False, workers: int | None = None,
         by_name = {"morphology": _morphology, "coarsening": _coarsening,
                    "structure": _structure, "onset": _onset, "depinning": _depinning}
         parts = [by_name[p] for p in chosen]
+        # Every fixed sweep first, back to back: fitting one L takes minutes of the
+        # driver while the workers would wait; the parts then find their runs done.
+        runs_first = [d for p in chosen for d in fixed_sweeps(sizes, p)]
+        t = time.perf_counter()
+        for j, spec in enumerate(runs_first, 1):
+            say(f"tiheap reproduce: sweep {j} of {len(runs_first)}, {spec[0]} (every sweep "
+                "runs before the fits)")
+            ctx.sweep(*spec)
+        if runs_first:
+            report.wall_s["sweeps"] = time.perf_counter() - t
         for i, part in enumerate(parts, 1):
             t = time.perf_counter()
             label = part.__name__.strip("_")
@@ -292,10 +302,31 @@ def _V(ds) -> tuple[np.ndarray, np.ndarray, list[float]]:
 
 # ---- the parts ---------------------------------------------------------------
 
+#: (store name, base, axes, snapshots): one sweep whose runs do not depend on
+#: any fit, so reproduce can run it before fitting anything.
+SweepDef = tuple[str, dict, dict, dict]
+
+
+def fixed_sweeps(sz: Sizes, part: str) -> list[SweepDef]:
+    """The sweeps of a part that are fixed in advance (the depinning scan is a
+    bisection, so it has none): the parts read exactly these."""
+    if part == "morphology":
+        return [("morphology", {"L": sz.morph_L, "shakes": max(MORPHOLOGY_K)},
+                 {"gamma": [4.0, 7.0], "seeds": [0]}, {"at": list(MORPHOLOGY_K)})]
+    if part == "coarsening":
+        return [(f"coarsening_L{L}", {"L": L, "shakes": K},
+                 {"gamma": list(sz.coarse_gammas), "seeds": seeds}, {"log": 10})
+                for L, K, seeds in zip(sz.coarse_Ls, sz.coarse_shakes, sz.coarse_seeds,
+                                       strict=True)]
+    if part == "onset":
+        return [(f"onset_L{sz.onset_L}", {"L": sz.onset_L, "shakes": sz.onset_shakes},
+                 {"gamma": list(sz.onset_gammas), "seeds": sz.onset_seeds}, {"log": 4})]
+    return []
+
 
 def _morphology(ctx: _Ctx) -> None:
-    ds = ctx.sweep("morphology", {"L": ctx.sizes.morph_L, "shakes": max(MORPHOLOGY_K)},
-                   {"gamma": [4.0, 7.0], "seeds": [0]}, {"at": list(MORPHOLOGY_K)})
+    (spec,) = fixed_sweeps(ctx.sizes, "morphology")
+    ds = ctx.sweep(*spec)
     snaps = ds["snapshots"].isel(seed=0).values  # (gamma, snap, x, y)
     np.savez_compressed(ctx.out / "stores" / "morphology_snapshots.npz", snapshots=snaps,
                         k=np.asarray(ds["snapshot_k"].values), gamma=ds["gamma"].values)
@@ -317,9 +348,9 @@ def _coarsening(ctx: _Ctx) -> None:
     sz = ctx.sizes
     p0 = Params()
     by_L: dict[str, Any] = {}
-    for L, K, seeds in zip(sz.coarse_Ls, sz.coarse_shakes, sz.coarse_seeds, strict=True):
-        ds = ctx.sweep(f"coarsening_L{L}", {"L": L, "shakes": K},
-                       {"gamma": list(sz.coarse_gammas), "seeds": seeds}, {"log": 10})
+    for L, K, seeds, spec in zip(sz.coarse_Ls, sz.coarse_shakes, sz.coarse_seeds,
+                                 fixed_sweeps(sz, "coarsening"), strict=True):
+        ds = ctx.sweep(*spec)
         k, V, gammas = _V(ds)
         entry: dict[str, Any] = {"L": L, "shakes": K, "seeds": seeds, "gammas": gammas}
         for label, n in (("all", seeds), ("fs", min(sz.fs_seeds, seeds))):
@@ -450,8 +481,8 @@ def _structure(ctx: _Ctx) -> None:
 
 def _onset(ctx: _Ctx) -> None:
     sz = ctx.sizes
-    ds = ctx.sweep(f"onset_L{sz.onset_L}", {"L": sz.onset_L, "shakes": sz.onset_shakes},
-                   {"gamma": list(sz.onset_gammas), "seeds": sz.onset_seeds}, {"log": 4})
+    (spec,) = fixed_sweeps(sz, "onset")
+    ds = ctx.sweep(*spec)
     k, V, gammas = _V(ds)
     k0s, rows = [], []
     for i, g in enumerate(gammas):
