@@ -343,6 +343,31 @@ def test_resume_defaults_to_the_arch_the_run_used(tmp_path):
     assert _previous_run_options(tmp_path / "nowhere") == {}
 
 
+def _stub_reproduce_parts(monkeypatch, rp, ran: list | None = None) -> None:
+    """reproduce without runs or fits: no cluster, and each part replaced by a
+    function of the same name (its label) that appends that name to `ran`."""
+    class _NoClient:
+        def __init__(self, *a):
+            pass
+
+        def __enter__(self):
+            return None
+
+        def __exit__(self, *exc):
+            return None
+
+    def part(name):
+        def record(ctx):
+            if ran is not None:
+                ran.append(name)
+        record.__name__ = name  # the part's label is its function's name
+        return record
+
+    for name in ("_morphology", "_coarsening", "_structure", "_onset", "_depinning"):
+        monkeypatch.setattr(rp, name, part(name))
+    monkeypatch.setattr(rp, "_client", _NoClient)
+
+
 @pytest.mark.parametrize("progress, lines", [(None, True), (False, False)])
 def test_reproduce_says_its_parts_in_a_log(progress, lines, tmp_path, monkeypatch, capsys):
     """reproduce --preset study runs for hours, usually under nohup: the CLI passes
@@ -360,25 +385,7 @@ def test_reproduce_says_its_parts_in_a_log(progress, lines, tmp_path, monkeypatc
     assert seen == [None]
     monkeypatch.undo()
 
-    class _NoClient:
-        def __init__(self, *a):
-            pass
-
-        def __enter__(self):
-            return None
-
-        def __exit__(self, *exc):
-            return None
-
-    def part(name):
-        def skip(ctx):
-            return None
-        skip.__name__ = name  # the part's label is its function's name
-        return skip
-
-    for name in ("_morphology", "_coarsening", "_structure", "_onset", "_depinning"):
-        monkeypatch.setattr(rp, name, part(name))
-    monkeypatch.setattr(rp, "_client", _NoClient)
+    _stub_reproduce_parts(monkeypatch, rp)
     monkeypatch.setattr(rp._Ctx, "sweep", lambda self, *spec: None)
     monkeypatch.setattr(figures, "draw_all", lambda out, report: None)
     monkeypatch.setattr(rp, "write_report", lambda out, report, doc: None)
@@ -402,31 +409,10 @@ def test_reproduce_parts_runs_those_and_says_the_report_is_partial(tmp_path, mon
     from tiheap.experiments import reproduce as rp
 
     ran = []
-
-    def part(name):
-        def record(ctx):
-            ran.append(name)
-        record.__name__ = name
-        return record
-
+    _stub_reproduce_parts(monkeypatch, rp, ran)
     # Every fixed sweep of the chosen parts runs before any part fits (the workers
     # would wait minutes per fit otherwise).
     monkeypatch.setattr(rp._Ctx, "sweep", lambda self, name, *rest: ran.append(name))
-
-    for name in ("_morphology", "_coarsening", "_structure", "_onset", "_depinning"):
-        monkeypatch.setattr(rp, name, part(name))
-
-    class _NoClient:
-        def __init__(self, *a):
-            pass
-
-        def __enter__(self):
-            return None
-
-        def __exit__(self, *exc):
-            return None
-
-    monkeypatch.setattr(rp, "_client", _NoClient)
     out = tmp_path / "out"
     assert cli.main(["reproduce", "--quick", "--out", str(out), "--parts", "onset",
                      "morphology"]) == 0
