@@ -231,10 +231,12 @@ def _check_parts(parts: list[str] | tuple[str, ...] | None) -> tuple[str, ...]:
     """The parts to run, in PARTS's order; a user's mistake is one line."""
     if parts is None:
         return PARTS
+    if not parts:
+        raise UserError("give at least one part")
     wrong = [p for p in parts if p not in PARTS]
-    if wrong or not parts:
+    if wrong:
         raise UserError(f"unknown part {', '.join(map(repr, wrong))}; choose from "
-                        f"{', '.join(PARTS)}" if wrong else "give at least one part")
+                        f"{', '.join(PARTS)}")
     if "structure" in parts and not {"morphology", "coarsening"} <= set(parts):
         raise UserError("the part 'structure' reads the morphology and coarsening stores: "
                         "give --parts morphology coarsening structure")
